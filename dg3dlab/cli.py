@@ -1,0 +1,186 @@
+"""The ``dg3dlab`` command: one sub-command per stage, ``--help`` on each.
+
+Errors a user can cause (bad mesh, missing data, bad option) print one line
+``dg3dlab: error: …`` on stderr and exit with status 2 — never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, not {text}")
+    return value
+
+
+def cmd_pairs(args) -> int:
+    from dataclasses import replace
+
+    from .config import pair_preset
+    from .data.pairs import generate_pairs
+
+    config = pair_preset(args.preset)
+    if args.degrade:
+        config = replace(config, degradation=args.degrade)
+    report = generate_pairs(args.out, args.n, seed=args.seed, config=config, workers=args.workers,
+                            progress=not args.quiet)
+    print(f"{report.n} pairs in {args.out}: {report.generated} made, {report.reused} reused, "
+          f"{report.seconds:.1f} s ({report.pairs_per_second:.2f} pairs/s); "
+          f"train {len(report.train)}, held-out {len(report.heldout)}")
+    return 0
+
+
+def cmd_degrade(args) -> int:
+    from .data.degrade import degrade
+    from .geometry.io import load_mesh, normalize_mesh, save_mesh
+
+    mesh = load_mesh(args.input, max_faces=args.max_faces)
+    unit, norm = normalize_mesh(mesh)
+    coarse = degrade(args.method, unit, seed=args.seed)
+    save_mesh(norm.inverse_mesh(coarse), args.output)
+    print(f"{args.output}: {len(coarse.faces)} faces ({args.method} of {len(mesh.faces)} faces)")
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from .geometry.io import load_mesh
+    from .metrics import compare_meshes
+
+    pred, gt = load_mesh(args.pred), load_mesh(args.gt)
+    m = compare_meshes(pred, gt, n_points=args.points, tau=args.tau)
+    if args.json:
+        print(json.dumps(m.as_dict()))
+    else:
+        for k, v in m.as_dict().items():
+            print(f"{k:>20s}  {v:.5f}")
+    return 0
+
+
+def cmd_curation_table(args) -> int:
+    from .data.report import degradation_table, write_table
+
+    rows = degradation_table(per_family=args.per_family, seed=args.seed, preset=args.preset,
+                             n_points=args.points, progress=not args.quiet)
+    paths = write_table(rows, args.out)
+    print(Path(paths["md"]).read_text())
+    return 0
+
+
+def cmd_samples(args) -> int:
+    from .data.samples import export_samples
+
+    readme = export_samples(args.out, seed=args.seed)
+    print(f"wrote {readme}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .viz.demo import run_demo
+
+    result = run_demo(args.samples, args.out)
+    print(result.summary())
+    return 0
+
+
+def cmd_info(args) -> int:
+    import platform
+
+    import numpy
+    import torch
+    import trimesh
+
+    from . import __version__
+    from .geometry.sdf import distance_backend
+    from .viz.headless import egl_available
+
+    info = {"dg3dlab": __version__, "python": platform.python_version(), "torch": torch.__version__,
+            "numpy": numpy.__version__, "trimesh": trimesh.__version__,
+            "mesh_distance_backend": distance_backend(), "egl": egl_available(),
+            "threads": torch.get_num_threads()}
+    print(json.dumps(info, indent=1))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .config import PRESET_NAMES
+    from .data.degrade import DEFAULT_DEGRADATION, DEGRADATIONS
+
+    p = argparse.ArgumentParser(prog="dg3dlab", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("pairs", help="make coarse–fine training pairs (cached, resumable)")
+    s.add_argument("--n", type=_positive_int, required=True, help="number of pairs")
+    s.add_argument("--seed", type=int, default=0, help="dataset seed (fixes shapes and split)")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
+                   help=f"degradation (default: {DEFAULT_DEGRADATION})")
+    s.add_argument("--workers", type=_positive_int, default=1, help="processes")
+    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_pairs)
+
+    s = sub.add_parser("degrade", help="make a coarse version of any mesh file")
+    s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("-o", "--output", required=True, help="output mesh (format from extension)")
+    s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--max-faces", type=_positive_int, default=2_000_000)
+    s.set_defaults(func=cmd_degrade)
+
+    s = sub.add_parser("compare", help="Chamfer, F-score, normal consistency, IoU of two meshes")
+    s.add_argument("pred")
+    s.add_argument("gt")
+    s.add_argument("--points", type=_positive_int, default=100_000)
+    s.add_argument("--tau", type=float, default=0.01)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_compare)
+
+    s = sub.add_parser("curation-table",
+                       help="coarse-vs-fine metrics per degradation × family (markdown + JSON)")
+    s.add_argument("--per-family", type=_positive_int, default=3)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
+    s.add_argument("--points", type=_positive_int, default=100_000)
+    s.add_argument("--out", required=True)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_curation_table)
+
+    s = sub.add_parser("samples", help="regenerate data_samples/ (one pair per family)")
+    s.add_argument("--out", default="data_samples")
+    s.add_argument("--seed", type=int, default=2025)
+    s.set_defaults(func=cmd_samples)
+
+    s = sub.add_parser("demo", help="run the pipeline on the shipped samples and write a picture")
+    s.add_argument("--samples", default=None, help="samples folder (default: the shipped one)")
+    s.add_argument("--out", default="out/demo")
+    s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("info", help="versions and backends in use")
+    s.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .errors import Dg3dError
+    from .geometry.grid import EmptySurfaceError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (Dg3dError, EmptySurfaceError) as exc:
+        print(f"dg3dlab: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dg3dlab: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""Coarse–fine training pairs: generation, compact on-disk cache, fixed split.
+
+A pair (paper §3.3) is a fine shape, its coarse partner in the same frame, surface points with
+normals of both, SDF samples of both (uniform in the volume + near the surface) and a front-view
+prompt image of the fine shape. ``generate_pairs`` writes one compressed ``.npz`` per pair
+(atomically), so a re-run reuses finished pairs and an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import zipfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from .._atomic import atomic_path, atomic_write_text
+from ..config import PairConfig
+from ..errors import DataError
+from ..geometry.grid import sdf_to_mesh
+from ..geometry.io import normalize_mesh
+from ..geometry.sampling import sample_surface
+from ..geometry.sdf import MeshSDF, SDFFunction
+from .degrade import degrade, degradation_params
+from .shapes import FAMILIES, Shape, make_shape
+
+PAIR_FORMAT_VERSION = 1
+
+
+@dataclass
+class Pair:
+    """One coarse–fine pair in the unit box (all arrays float32 unless noted).
+
+    fine_points, fine_normals, coarse_points, coarse_normals: (N, 3)
+    fine_sdf_points, coarse_sdf_points: (S, 3); fine_sdf, coarse_sdf: (S,) signed distances
+    image: (H, W, 3) uint8 front view of the fine shape
+    """
+
+    index: int
+    family: str
+    split: str
+    params: dict
+    fine_mesh: trimesh.Trimesh
+    coarse_mesh: trimesh.Trimesh
+    fine_points: np.ndarray
+    fine_normals: np.ndarray
+    coarse_points: np.ndarray
+    coarse_normals: np.ndarray
+    fine_sdf_points: np.ndarray
+    fine_sdf: np.ndarray
+    coarse_sdf_points: np.ndarray
+    coarse_sdf: np.ndarray
+    image: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+
+class UnitBoxSDF:
+    """The SDF of a procedural shape after normalising it to the unit box.
+
+    x_unit = (x - center)·scale  ⇒  sdf_unit(p) = scale · sdf(p / scale + center).
+    A class (not a closure) so it pickles into worker processes.
+    """
+
+    def __init__(self, shape: Shape, center, scale: float):
+        self.shape, self.center, self.scale = shape, np.asarray(center, np.float32), float(scale)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        p = np.asarray(points, np.float32) / self.scale + self.center
+        return (self.scale * self.shape.sdf(p)).astype(np.float32)
+
+
+def pair_seed(seed: int, index: int) -> np.random.Generator:
+    """The generator of pair ``index`` in a dataset of seed ``seed`` (independent of n)."""
+    return np.random.default_rng([seed, index])
+
+
+def pair_split(seed: int, index: int, heldout_fraction: float) -> str:
+    """'heldout' or 'train' — fixed by (seed, index), so growing a dataset keeps the split."""
+    return "heldout" if np.random.default_rng([seed, index, 1]).random() < heldout_fraction else "train"
+
+
+def pair_family(index: int, families: tuple[str, ...] = FAMILIES) -> str:
+    """Families cycle with the index so every family is equally represented."""
+    return families[index % len(families)]
+
+
+def sdf_samples(sdf: SDFFunction, surface: np.ndarray, n_uniform: int, n_near: int,
+                sigmas: tuple[float, ...], bound: float, rng: np.random.Generator):
+    """(S, 3) sample positions and (S,) signed distances: uniform + near-surface Gaussian."""
+    uniform = rng.uniform(-bound, bound, (n_uniform, 3))
+    per_sigma = np.array_split(np.arange(n_near), len(sigmas))
+    near = [surface[rng.integers(0, len(surface), len(ix))] + rng.normal(0, s, (len(ix), 3))
+            for ix, s in zip(per_sigma, sigmas)]
+    pts = np.clip(np.concatenate([uniform, *near]), -bound, bound).astype(np.float32)
+    return pts, np.asarray(sdf(pts), np.float32)
+
+
+def front_image(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
+    """(H, W, 3) uint8 grey-shaded front view — the prompt image."""
+    from ..geometry.render import front_camera, render_mesh
+
+    return render_mesh(mesh, front_camera(resolution=resolution)).rgb()
+
+
+def make_fine(family: str, rng: np.random.Generator, config: PairConfig):
+    """A procedural fine shape in the unit box: (shape, mesh, normalisation, unit-box SDF)."""
+    shape = make_shape(family, rng, detail_scale=config.detail_scale)
+    raw = sdf_to_mesh(shape.sdf, config.fine_resolution)
+    fine, norm = normalize_mesh(raw)
+    return shape, fine, norm, UnitBoxSDF(shape, norm.center, norm.scale)
+
+
+def make_pair(index: int, seed: int, config: PairConfig, family: str | None = None) -> Pair:
+    """Build pair ``index`` of the dataset with seed ``seed``. Deterministic in (seed, index)."""
+    rng = pair_seed(seed, index)
+    family = family or pair_family(index)
+    shape, fine, norm, fine_sdf_fn = make_fine(family, rng, config)
+    coarse = degrade(config.degradation, fine, fine_sdf_fn, seed=int(rng.integers(2 ** 31)))
+    fs = sample_surface(fine, config.n_surface_points, rng)
+    cs = sample_surface(coarse, config.n_surface_points, rng)
+    fine_q, fine_d = sdf_samples(fine_sdf_fn, fs.points, config.n_sdf_uniform, config.n_sdf_near,
+                                 config.near_sigmas, config.sdf_bound, rng)
+    coarse_q, coarse_d = sdf_samples(MeshSDF(coarse), cs.points, config.n_sdf_uniform,
+                                     config.n_sdf_near, config.near_sigmas, config.sdf_bound, rng)
+    return Pair(
+        index=index, family=family, split=pair_split(seed, index, config.heldout_fraction),
+        params=dict(shape.params), fine_mesh=fine, coarse_mesh=coarse,
+        fine_points=fs.points, fine_normals=fs.normals,
+        coarse_points=cs.points, coarse_normals=cs.normals,
+        fine_sdf_points=fine_q, fine_sdf=fine_d, coarse_sdf_points=coarse_q, coarse_sdf=coarse_d,
+        image=front_image(fine, config.image_resolution),
+        meta={"seed": seed, "config": asdict(config), "config_digest": config.digest(),
+              "degradation": {"name": config.degradation,
+                              "params": degradation_params(config.degradation)},
+              "normalization": {"center": list(norm.center), "scale": norm.scale},
+              "format": PAIR_FORMAT_VERSION},
+    )
+
+
+# ------------------------------------------------------------------ storage
+
+def save_pair(pair: Pair, path: str | os.PathLike) -> Path:
+    """Write a pair as one compressed .npz, atomically. Normals and SDF values in fp16."""
+    header = {"index": pair.index, "family": pair.family, "split": pair.split,
+              "params": pair.params, "meta": pair.meta}
+    arrays = {
+        "header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8),
+        "fine_vertices": np.asarray(pair.fine_mesh.vertices, np.float32),
+        "fine_faces": np.asarray(pair.fine_mesh.faces, np.int32),
+        "coarse_vertices": np.asarray(pair.coarse_mesh.vertices, np.float32),
+        "coarse_faces": np.asarray(pair.coarse_mesh.faces, np.int32),
+        "fine_points": pair.fine_points.astype(np.float32),
+        "fine_normals": pair.fine_normals.astype(np.float16),
+        "coarse_points": pair.coarse_points.astype(np.float32),
+        "coarse_normals": pair.coarse_normals.astype(np.float16),
+        "fine_sdf_points": pair.fine_sdf_points.astype(np.float32),
+        "fine_sdf": pair.fine_sdf.astype(np.float16),
+        "coarse_sdf_points": pair.coarse_sdf_points.astype(np.float32),
+        "coarse_sdf": pair.coarse_sdf.astype(np.float16),
+        "image": pair.image.astype(np.uint8),
+    }
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+    return path
+
+
+def load_pair(path: str | os.PathLike) -> Pair:
+    """Read a pair written by :func:`save_pair`; a corrupt file raises DataError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            a = {k: z[k] for k in z.files}
+        header = json.loads(a["header"].tobytes().decode())
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: corrupt or unreadable pair file ({type(exc).__name__})") from None
+    f32 = lambda k: a[k].astype(np.float32)  # noqa: E731
+    return Pair(
+        index=header["index"], family=header["family"], split=header["split"],
+        params=header["params"], meta=header["meta"],
+        fine_mesh=trimesh.Trimesh(a["fine_vertices"], a["fine_faces"], process=False),
+        coarse_mesh=trimesh.Trimesh(a["coarse_vertices"], a["coarse_faces"], process=False),
+        fine_points=f32("fine_points"), fine_normals=f32("fine_normals"),
+        coarse_points=f32("coarse_points"), coarse_normals=f32("coarse_normals"),
+        fine_sdf_points=f32("fine_sdf_points"), fine_sdf=f32("fine_sdf"),
+        coarse_sdf_points=f32("coarse_sdf_points"), coarse_sdf=f32("coarse_sdf"),
+        image=a["image"],
+    )
+
+
+def pair_path(out_dir: str | os.PathLike, index: int) -> Path:
+    return Path(out_dir) / "pairs" / f"pair_{index:05d}.npz"
+
+
+def _is_complete(path: Path, config: PairConfig) -> bool:
+    """A finished pair made with this config (a corrupt or stale file counts as missing)."""
+    if not path.exists():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(z["header"].tobytes().decode())
+            z["image"]  # touch one more member: its CRC is checked on read
+        return header["meta"]["config_digest"] == config.digest()
+    except Exception:
+        return False
+
+
+def _build_and_save(index: int, seed: int, config: PairConfig, out_dir: str) -> tuple[int, float]:
+    t0 = time.perf_counter()
+    save_pair(make_pair(index, seed, config), pair_path(out_dir, index))
+    return index, time.perf_counter() - t0
+
+
+@dataclass
+class PairsReport:
+    """What :func:`generate_pairs` did."""
+
+    out_dir: str
+    n: int
+    generated: int
+    reused: int
+    seconds: float
+    train: list[int]
+    heldout: list[int]
+
+    @property
+    def pairs_per_second(self) -> float:
+        return self.generated / self.seconds if self.seconds > 0 else float("nan")
+
+
+def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
+                   config: PairConfig = PairConfig(), workers: int = 1,
+                   progress: bool = True) -> PairsReport:
+    """Make pairs 0..n-1 under ``out_dir`` (resumable) and write ``out_dir/manifest.json``."""
+    out_dir = Path(out_dir)
+    (out_dir / "pairs").mkdir(parents=True, exist_ok=True)
+    todo = [i for i in range(n) if not _is_complete(pair_path(out_dir, i), config)]
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=n, initial=n - len(todo), desc="pairs", unit="pair")
+    if workers <= 1 or len(todo) <= 1:
+        for i in todo:
+            _build_and_save(i, seed, config, str(out_dir))
+            if bar is not None:
+                bar.update(1)
+    else:
+        # spawn: workers start clean (no inherited torch/BLAS threads); each writes its own file.
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(_build_and_save, i, seed, config, str(out_dir)) for i in todo]
+            for fut in as_completed(futures):
+                fut.result()
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    seconds = time.perf_counter() - t0
+    splits = {i: pair_split(seed, i, config.heldout_fraction) for i in range(n)}
+    report = PairsReport(str(out_dir), n, len(todo), n - len(todo), seconds,
+                         [i for i in range(n) if splits[i] == "train"],
+                         [i for i in range(n) if splits[i] == "heldout"])
+    manifest = {"n": n, "seed": seed, "config": asdict(config), "config_digest": config.digest(),
+                "format": PAIR_FORMAT_VERSION, "families": list(FAMILIES),
+                "split": {"train": report.train, "heldout": report.heldout}}
+    atomic_write_text(out_dir / "manifest.json", json.dumps(manifest, indent=1))
+    return report
+
+
+class PairDataset:
+    """The pairs of a directory made by :func:`generate_pairs`, optionally one split."""
+
+    def __init__(self, root: str | os.PathLike, split: str | None = None):
+        self.root = Path(root)
+        manifest_path = self.root / "manifest.json"
+        if not manifest_path.exists():
+            raise DataError(f"{self.root}: no manifest.json — run `dg3dlab pairs --out {self.root}`")
+        self.manifest = json.loads(manifest_path.read_text())
+        if split is None:
+            self.indices = list(range(self.manifest["n"]))
+        elif split in ("train", "heldout"):
+            self.indices = list(self.manifest["split"][split])
+        else:
+            raise ValueError(f"split must be 'train', 'heldout' or None, not {split!r}")
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, i: int) -> Pair:
+        return load_pair(pair_path(self.root, self.indices[i]))

@@ -1,0 +1,80 @@
+"""`make demo`: run the data pipeline on the shipped samples and draw one picture.
+
+For every sample family: load and validate the fine mesh file, normalise it, make its coarse
+partner with the default sparse-view degradation (through the mesh's own SDF, as for any user
+mesh), measure coarse vs fine, and render prompt | fine | coarse side by side.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_path, atomic_write_text
+from ..data.degrade import DEFAULT_DEGRADATION, degrade
+from ..data.samples import list_samples
+from ..geometry.io import load_mesh, normalize_mesh
+from ..geometry.render import Camera, render_mesh
+from ..metrics import compare_meshes
+
+THREE_QUARTER = Camera(position=(1.25, 0.95, 1.65), fov_deg=36.0, resolution=256)
+
+
+@dataclass
+class DemoResult:
+    picture: Path
+    metrics_path: Path
+    rows: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        lines = [f"{'family':>14s}  CD-L1   F@0.01  IoU"]
+        for r in self.rows:
+            lines.append(f"{r['family']:>14s}  {r['chamfer_l1']:.4f}  {r['fscore']:.3f}  {r['iou']:.3f}")
+        lines.append(f"picture: {self.picture}  ({self.seconds:.1f} s)")
+        return "\n".join(lines)
+
+
+def run_demo(samples: str | Path | None, out_dir: str | Path, n_points: int = 50_000) -> DemoResult:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    items = list_samples(samples)
+    fig, axes = plt.subplots(len(items), 3, figsize=(7.5, 2.5 * len(items)), squeeze=False)
+    rows = []
+    for i, s in enumerate(items):
+        fine, _ = normalize_mesh(load_mesh(s.fine))
+        coarse = degrade(DEFAULT_DEGRADATION, fine, seed=i)
+        m = compare_meshes(coarse, fine, n_points=n_points, seed=i)
+        rows.append({"family": s.family, "chamfer_l1": m.chamfer_l1, "fscore": m.fscore,
+                     "iou": m.iou, "normal_consistency": m.normal_consistency})
+        panels = [np.asarray(Image.open(s.prompt)), render_mesh(fine, THREE_QUARTER).rgb(),
+                  render_mesh(coarse, THREE_QUARTER).rgb()]
+        titles = ["prompt image", f"fine ({len(fine.faces):,} faces)",
+                  f"coarse: F@1% {m.fscore:.2f}, IoU {m.iou:.2f}"]
+        for ax, img, title in zip(axes[i], panels, titles):
+            ax.imshow(img)
+            ax.set_title(title, fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        axes[i, 0].set_ylabel(s.family, fontsize=9)
+    fig.suptitle(f"dg3dlab demo — {DEFAULT_DEGRADATION} degradation of the shipped samples", fontsize=10)
+    fig.tight_layout()
+    picture = out / "demo.png"
+    with atomic_path(picture) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    seconds = time.perf_counter() - t0
+    metrics_path = out / "demo.json"
+    atomic_write_text(metrics_path, json.dumps({"rows": rows, "seconds": seconds}, indent=1))
+    return DemoResult(picture, metrics_path, rows, seconds)

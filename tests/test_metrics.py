@@ -1,0 +1,43 @@
+import numpy as np
+import pytest
+import trimesh
+
+from dg3dlab.metrics import compare_meshes, point_metrics, volume_iou
+
+
+def brute_nn(a, b):
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    return d.min(1), d.argmin(1)
+
+
+def test_point_metrics_match_brute_force():
+    rng = np.random.default_rng(0)
+    a, b = rng.random((300, 3)), rng.random((250, 3))
+    na = rng.normal(size=(300, 3)); na /= np.linalg.norm(na, axis=1, keepdims=True)
+    nb = rng.normal(size=(250, 3)); nb /= np.linalg.norm(nb, axis=1, keepdims=True)
+    m = point_metrics(a, na, b, nb, tau=0.05)
+    dab, iab = brute_nn(a, b)
+    dba, iba = brute_nn(b, a)
+    assert m["chamfer_l1"] == pytest.approx(0.5 * (dab.mean() + dba.mean()))
+    assert m["chamfer_l2"] == pytest.approx(0.5 * ((dab ** 2).mean() + (dba ** 2).mean()))
+    p, r = (dab < 0.05).mean(), (dba < 0.05).mean()
+    assert m["fscore"] == pytest.approx(2 * p * r / (p + r))
+    nc = 0.5 * (np.abs((na * nb[iab]).sum(1)).mean() + np.abs((nb * na[iba]).sum(1)).mean())
+    assert m["normal_consistency"] == pytest.approx(nc)
+
+
+def test_identical_shapes_score_perfectly_and_offset_spheres_closed_form():
+    sphere = trimesh.creation.icosphere(5, radius=0.3)
+    same = compare_meshes(sphere, sphere, n_points=20000)
+    assert same.fscore > 0.99 and same.chamfer_l1 < 0.005 and same.iou > 0.99  # sampling noise only
+    bigger = trimesh.creation.icosphere(5, radius=0.32)
+    m = compare_meshes(bigger, sphere, n_points=20000)
+    assert m.chamfer_l1 == pytest.approx(0.02, abs=0.0015)  # concentric: every distance is 0.02
+    assert m.fscore < 0.05                                  # τ = 0.01 < 0.02
+    assert m.iou == pytest.approx((0.3 / 0.32) ** 3, abs=0.01)
+
+
+def test_volume_iou_of_half_overlapping_boxes():
+    a = lambda p: (np.abs(p) < 0.25).all(1)                          # noqa: E731
+    b = lambda p: (np.abs(p - [0.25, 0, 0]) < 0.25).all(1)           # noqa: E731
+    assert volume_iou(a, b, n=200_000) == pytest.approx(1 / 3, abs=0.01)
