@@ -88,6 +88,49 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def _pairs_for(preset_name: str, n: int, seed: int, data: str | None, workers: int,
+               quiet: bool, only_split: str | None = None) -> Path:
+    """The pair folder to use: ``data`` if given, else made (or reused) under runs/."""
+    from .config import pair_preset
+    from .data.pairs import generate_pairs
+
+    root = Path(data) if data else Path("runs") / f"pairs-{preset_name}-n{n}-s{seed}"
+    if data and (root / "manifest.json").exists():
+        return root
+    generate_pairs(root, n, seed=seed, config=pair_preset(preset_name), workers=workers,
+                   progress=not quiet, only_split=only_split)
+    return root
+
+
+def cmd_train_vae(args) -> int:
+    from .train import train_vae, vae_presets
+
+    model_cfg, train_cfg = vae_presets(args.preset, args.steps)
+    root = _pairs_for(train_cfg.data_preset, train_cfg.n_pairs, train_cfg.data_seed, args.data,
+                      args.workers, args.quiet)
+    result = train_vae(args.out, model_cfg, train_cfg, root, resume=args.resume,
+                       device=args.device, progress=not args.quiet, preset=args.preset)
+    print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
+          f"last held-out: {json.dumps(result.final)}")
+    return 0
+
+
+def cmd_eval_vae(args) -> int:
+    from .data.samples import default_vae_checkpoint
+    from .evaluate import evaluate_vae
+    from .train import build_vae_from_checkpoint
+
+    ckpt = Path(args.ckpt) if args.ckpt else default_vae_checkpoint()
+    model, payload = build_vae_from_checkpoint(ckpt, device=args.device)
+    tc = payload["train_config"]
+    root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
+                      args.quiet or args.json, only_split="heldout")
+    report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
+                          max_shapes=args.max_shapes, progress=not (args.quiet or args.json))
+    print(json.dumps(report.as_json()) if args.json else report.table())
+    return 0
+
+
 def cmd_info(args) -> int:
     import platform
 
@@ -160,6 +203,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--samples", default=None, help="samples folder (default: the shipped one)")
     s.add_argument("--out", default="out/demo")
     s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("train-vae", help="train the VecSet VAE (checkpoints, --resume)")
+    s.add_argument("--preset", choices=("smoke", "lecture", "classroom", "paper"), default="classroom")
+    s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--steps", type=_positive_int, default=None, help="override the preset's steps")
+    s.add_argument("--resume", action="store_true", help="continue from the saved state")
+    s.add_argument("--data", default=None, help="pair folder (default: made under runs/)")
+    s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    s.add_argument("--workers", type=_positive_int, default=2, help="processes for pair generation")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_vae)
+
+    s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
+    s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
+    s.add_argument("--data", default=None, help="pair folder (default: the checkpoint's, regenerated)")
+    s.add_argument("--resolution", type=_positive_int, default=64)
+    s.add_argument("--points", type=_positive_int, default=100_000)
+    s.add_argument("--max-shapes", type=_positive_int, default=None)
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_eval_vae)
 
     s = sub.add_parser("info", help="versions and backends in use")
     s.set_defaults(func=cmd_info)

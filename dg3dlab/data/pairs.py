@@ -239,16 +239,22 @@ class PairsReport:
 
 def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
                    config: PairConfig = PairConfig(), workers: int = 1,
-                   progress: bool = True) -> PairsReport:
-    """Make pairs 0..n-1 under ``out_dir`` (resumable) and write ``out_dir/manifest.json``."""
+                   progress: bool = True, only_split: str | None = None) -> PairsReport:
+    """Make pairs 0..n-1 under ``out_dir`` (resumable) and write ``out_dir/manifest.json``.
+
+    ``only_split`` ('train' or 'heldout') makes just that split's pairs — e.g. to evaluate a
+    shipped checkpoint on its held-out shapes without rebuilding the training set.
+    """
     out_dir = Path(out_dir)
     (out_dir / "pairs").mkdir(parents=True, exist_ok=True)
-    todo = [i for i in range(n) if not _is_complete(pair_path(out_dir, i), config)]
+    wanted = [i for i in range(n)
+              if only_split is None or pair_split(seed, i, config.heldout_fraction) == only_split]
+    todo = [i for i in wanted if not _is_complete(pair_path(out_dir, i), config)]
     t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=n, initial=n - len(todo), desc="pairs", unit="pair")
+        bar = tqdm(total=len(wanted), initial=len(wanted) - len(todo), desc="pairs", unit="pair")
     if workers <= 1 or len(todo) <= 1:
         for i in todo:
             _build_and_save(i, seed, config, str(out_dir))
@@ -266,13 +272,18 @@ def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
         bar.close()
     seconds = time.perf_counter() - t0
     splits = {i: pair_split(seed, i, config.heldout_fraction) for i in range(n)}
-    report = PairsReport(str(out_dir), n, len(todo), n - len(todo), seconds,
+    report = PairsReport(str(out_dir), n, len(todo), len(wanted) - len(todo), seconds,
                          [i for i in range(n) if splits[i] == "train"],
                          [i for i in range(n) if splits[i] == "heldout"])
-    manifest = {"n": n, "seed": seed, "config": asdict(config), "config_digest": config.digest(),
+    manifest_path = out_dir / "manifest.json"
+    if only_split is not None and manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if previous.get("config_digest") == config.digest() and previous.get("n") == n:
+            only_split = previous.get("only_split") if previous.get("only_split") == only_split else None
+    manifest = {"n": n, "seed": seed, "only_split": only_split, "config": asdict(config), "config_digest": config.digest(),
                 "format": PAIR_FORMAT_VERSION, "families": list(FAMILIES),
                 "split": {"train": report.train, "heldout": report.heldout}}
-    atomic_write_text(out_dir / "manifest.json", json.dumps(manifest, indent=1))
+    atomic_write_text(manifest_path, json.dumps(manifest, indent=1))
     return report
 
 
@@ -286,8 +297,13 @@ class PairDataset:
             raise DataError(f"{self.root}: no manifest.json — run `dg3dlab pairs --out {self.root}`")
         self.manifest = json.loads(manifest_path.read_text())
         if split is None:
-            self.indices = list(range(self.manifest["n"]))
+            only = self.manifest.get("only_split")
+            self.indices = (list(range(self.manifest["n"])) if only is None
+                            else list(self.manifest["split"][only]))
         elif split in ("train", "heldout"):
+            only = self.manifest.get("only_split")
+            if only is not None and only != split:
+                raise DataError(f"{self.root}: only the {only!r} pairs were generated here")
             self.indices = list(self.manifest["split"][split])
         else:
             raise ValueError(f"split must be 'train', 'heldout' or None, not {split!r}")

@@ -33,6 +33,11 @@ def samples_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "data_samples"
 
 
+def default_vae_checkpoint() -> Path:
+    """The shipped classroom VAE: ``<samples>/checkpoints/vae_classroom.pt``."""
+    return samples_dir() / "checkpoints" / "vae_classroom.pt"
+
+
 @dataclass
 class SampleFiles:
     family: str

@@ -1,0 +1,240 @@
+"""The VecSet VAE: the state space DetailGen3D's flow lives in (3DShape2VecSet / TripoSG style).
+
+Read top to bottom:
+
+1. **Query points.** M points X0 are picked from the N input surface points X: a random subset
+   of oversample·M, then farthest point sampling (:func:`two_stage_downsample`). Token i is
+   *anchored* to X0[i]: it is what the encoder learned about the surface around that point.
+2. **Encode.** Each X0[i] (Fourier-embedded) is a query that cross-attends to all of X
+   (embedded xyz, plus normals as TripoSG). Optional self-attention, then a linear map gives a
+   Gaussian (mean, logvar) of C channels per token; z = mean + σ·ε.
+3. **Decode.** z is lifted back to the model width and mixed by self-attention blocks.
+4. **Query.** Any 3D point (Fourier-embedded) cross-attends to the decoded tokens and a small
+   head returns its signed distance (negative inside).
+
+There is no positional embedding of the token *index* anywhere: the token axis is a set, and
+with explicit X0 permuting the query points permutes the tokens identically. This is the
+correspondence DetailGen3D relies on (coarse and fine latents encoded with the same X0).
+
+Shapes: B batch, N surface points, M tokens, C latent channels, W width, Q SDF queries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from dg3dlab.geometry.sampling import two_stage_downsample
+from dg3dlab.models.attention import CrossAttentionBlock, SelfAttentionBlock
+from dg3dlab.models.embedding import FourierEmbedding
+
+LOGVAR_RANGE = (-30.0, 20.0)
+DEFAULT_QUERY_CHUNK = 8192   # measured fastest on CPU (65,536 is ~1.5× slower: cache misses)
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    n_points: int = 4096        # surface points given to the encoder (N)
+    n_tokens: int = 256         # latent tokens M
+    latent_channels: int = 16   # C
+    width: int = 128
+    heads: int = 4
+    encoder_self_layers: int = 0  # self-attention blocks after the encoder's cross-attention
+    decoder_self_layers: int = 4
+    n_frequencies: int = 8
+    use_normals: bool = True    # xyz + normals as input features (as TripoSG)
+    oversample: int = 4         # random subset of oversample·M before FPS picks the query points
+    decoder_mlp: bool = True    # an extra MLP head after the final cross-attention (helped in measurements)
+
+
+VAE_PRESETS: dict[str, VAEConfig] = {
+    # A few seconds of training; for tests.
+    "smoke": VAEConfig(n_points=512, n_tokens=32, latent_channels=8, width=32, heads=2,
+                       decoder_self_layers=1),
+    # Trains in ≤ 15 min on a laptop CPU.
+    "lecture": VAEConfig(n_tokens=128, width=96, decoder_self_layers=2),
+    # The defaults.
+    "classroom": VAEConfig(),
+    # Paper / TripoSG scale (not trainable on a CPU; for reading parameter counts).
+    "paper": VAEConfig(n_points=20480, n_tokens=2048, latent_channels=64, width=768, heads=12,
+                       encoder_self_layers=8, decoder_self_layers=16),
+}
+
+
+def _gaussian_kl(mean: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """Per-element KL(N(mean, e^logvar) || N(0, 1)) = ½(mean² + e^logvar − 1 − logvar)."""
+    return 0.5 * (mean.pow(2) + logvar.exp() - 1.0 - logvar)
+
+
+@dataclass
+class Encoded:
+    z: torch.Tensor             # (B, M, C) sampled (or mean) latent
+    mean: torch.Tensor          # (B, M, C)
+    logvar: torch.Tensor        # (B, M, C)
+    query_points: torch.Tensor  # (B, M, 3) the X0 each token is anchored to
+
+    def kl(self) -> torch.Tensor:
+        """Scalar: KL to N(0, 1), averaged over batch, tokens and channels (per element)."""
+        return _gaussian_kl(self.mean, self.logvar).mean()
+
+
+@dataclass
+class VAEOutput:
+    sdf: torch.Tensor           # (B, Q) predicted signed distance at the SDF queries
+    encoded: Encoded
+
+
+class VecSetVAE(nn.Module):
+    def __init__(self, config: VAEConfig):
+        super().__init__()
+        self.config = config
+        w, c = config.width, config.latent_channels
+        self.embed = FourierEmbedding(config.n_frequencies)
+        point_features = self.embed.out_dim + (3 if config.use_normals else 0)
+
+        # Encoder: X0 queries → cross-attention to X → (self-attention) → (mean, logvar).
+        self.encoder_query_proj = nn.Linear(self.embed.out_dim, w)
+        self.encoder_point_proj = nn.Linear(point_features, w)
+        self.encoder_cross = CrossAttentionBlock(w, config.heads)
+        self.encoder_self = nn.ModuleList(
+            SelfAttentionBlock(w, config.heads) for _ in range(config.encoder_self_layers))
+        self.encoder_norm = nn.LayerNorm(w)
+        self.to_moments = nn.Linear(w, 2 * c)
+
+        # Decoder: z → width → self-attention blocks.
+        self.decoder_in = nn.Linear(c, w)
+        self.decoder_self = nn.ModuleList(
+            SelfAttentionBlock(w, config.heads) for _ in range(config.decoder_self_layers))
+
+        # Query: embedded positions → cross-attention to the tokens → head → SDF.
+        self.query_proj = nn.Linear(self.embed.out_dim, w)
+        self.query_cross = CrossAttentionBlock(w, config.heads)
+        head: list[nn.Module] = [nn.LayerNorm(w)]
+        if config.decoder_mlp:
+            head += [nn.Linear(w, w), nn.GELU()]
+        head.append(nn.Linear(w, 1))
+        self.sdf_head = nn.Sequential(*head)
+        nn.init.zeros_(self.sdf_head[-1].bias)
+
+    # --- 1. query points -------------------------------------------------------------------
+    @torch.no_grad()
+    def select_query_points(self, points: torch.Tensor, seed: int | None = None) -> torch.Tensor:
+        """(B, N, 3) → (B, M, 3): per shape, a random oversample·M subset, then FPS to M.
+
+        An int ``seed`` makes the choice reproducible (each batch item gets its own stream
+        spawned from it); ``None`` draws fresh randomness (training-time augmentation).
+        """
+        m = self.config.n_tokens
+        streams = np.random.SeedSequence(seed).spawn(points.shape[0])
+        cloud = points.detach().to("cpu", torch.float32).numpy()                # (B, N, 3)
+        index = np.stack([two_stage_downsample(cloud[b], m, self.config.oversample,
+                                               seed=np.random.default_rng(streams[b]))
+                          for b in range(len(cloud))])                          # (B, M)
+        index = torch.from_numpy(index).to(points.device)                       # (B, M)
+        return torch.gather(points, 1, index[..., None].expand(-1, -1, 3))      # (B, M, 3)
+
+    # --- 2. encode -------------------------------------------------------------------------
+    def encode(self, points: torch.Tensor, normals: torch.Tensor | None = None,
+               query_points: torch.Tensor | None = None, sample: bool = True,
+               generator: torch.Generator | None = None,
+               query_seed: int | None = None) -> Encoded:
+        """Surface points (B, N, 3) (+ normals (B, N, 3) when ``use_normals``) → :class:`Encoded`.
+
+        ``query_points`` (B, M, 3) default to :meth:`select_query_points` with ``query_seed``.
+        ``normals`` are ignored by a model built with ``use_normals=False``.
+        """
+        if query_points is None:
+            query_points = self.select_query_points(points, seed=query_seed)    # (B, M, 3)
+        features = self.embed(points)                                           # (B, N, E)
+        if self.config.use_normals:
+            if normals is None:
+                raise ValueError("this VAE uses normals (config.use_normals); pass normals")
+            features = torch.cat([features, normals], dim=-1)                   # (B, N, E+3)
+        context = self.encoder_point_proj(features)                             # (B, N, W)
+        x = self.encoder_query_proj(self.embed(query_points))                   # (B, M, W)
+        x = self.encoder_cross(x, context)                                      # (B, M, W)
+        for block in self.encoder_self:
+            x = block(x)                                                        # (B, M, W)
+        moments = self.to_moments(self.encoder_norm(x))                         # (B, M, 2C)
+        mean, logvar = moments.chunk(2, dim=-1)                                 # 2 × (B, M, C)
+        logvar = logvar.clamp(*LOGVAR_RANGE)                                    # (B, M, C)
+        if sample:
+            eps = torch.randn(mean.shape, generator=generator, device=mean.device,
+                              dtype=mean.dtype)                                 # (B, M, C)
+            z = mean + torch.exp(0.5 * logvar) * eps                            # (B, M, C)
+        else:
+            z = mean                                                            # (B, M, C)
+        return Encoded(z=z, mean=mean, logvar=logvar, query_points=query_points)
+
+    # --- 3. decode -------------------------------------------------------------------------
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """Latent (B, M, C) → decoded tokens (B, M, W)."""
+        x = self.decoder_in(z)                                                  # (B, M, W)
+        for block in self.decoder_self:
+            x = block(x)                                                        # (B, M, W)
+        return x                                                                # (B, M, W)
+
+    # --- 4. query --------------------------------------------------------------------------
+    def query(self, tokens: torch.Tensor, query_xyz: torch.Tensor) -> torch.Tensor:
+        """Decoded tokens (B, M, W) and positions (B, Q, 3) → SDF (B, Q)."""
+        q = self.query_proj(self.embed(query_xyz))                              # (B, Q, W)
+        q = self.query_cross(q, tokens)                                         # (B, Q, W)
+        return self.sdf_head(q).squeeze(-1)                                     # (B, Q)
+
+    def forward(self, points: torch.Tensor, normals: torch.Tensor | None,
+                sdf_queries: torch.Tensor, query_points: torch.Tensor | None = None,
+                sample: bool = True, generator: torch.Generator | None = None) -> VAEOutput:
+        """Encode the surface, decode, and predict the SDF at ``sdf_queries`` (B, Q, 3)."""
+        encoded = self.encode(points, normals, query_points, sample, generator)
+        tokens = self.decode(encoded.z)                                         # (B, M, W)
+        sdf = self.query(tokens, sdf_queries)                                   # (B, Q)
+        return VAEOutput(sdf=sdf, encoded=encoded)
+
+    # --- for grids and marching cubes ------------------------------------------------------
+    def sdf_function(self, z: torch.Tensor, chunk: int = DEFAULT_QUERY_CHUNK, bf16: bool = False
+                     ) -> Callable[[np.ndarray], np.ndarray]:
+        """A numpy SDF (P, 3) → (P,) float32 for ONE latent z (1, M, C).
+
+        Decodes once; each call queries in chunks of ``chunk`` points under ``no_grad``, on
+        the model's device and dtype. Pass it to ``dg3dlab.geometry.grid.sdf_to_mesh``.
+
+        Cost: every query point does a (1 × M) cross-attention plus the block's MLP, about
+        ≈ 11·W² + 2·M·W multiply-adds — compute-bound, so a 64³ grid (262,144 points) takes
+        ~0.8 s for the classroom model on 2 CPU threads in fp32. Chunks of a few thousand
+        points keep the (chunk, 4W) MLP activations in cache and are faster than large ones.
+        ``bf16=True`` runs the queries under bfloat16 autocast (~2.4× faster on CPUs with
+        AMX/AVX-512-BF16; SDF errors ≤ 3e-3 on a fitted sphere): fine for previews.
+        """
+        if z.ndim != 3 or z.shape[0] != 1:
+            raise ValueError(f"sdf_function takes one latent of shape (1, M, C), got {tuple(z.shape)}")
+        param = next(self.parameters())
+        with torch.no_grad():
+            tokens = self.decode(z.to(param.device, param.dtype))               # (1, M, W)
+
+        def sdf(xyz: np.ndarray) -> np.ndarray:
+            pts = torch.as_tensor(np.asarray(xyz, dtype=np.float32).reshape(-1, 3))
+            pts = pts.to(param.device, param.dtype)                             # (P, 3)
+            out = []
+            with torch.no_grad(), torch.autocast(param.device.type, dtype=torch.bfloat16,
+                                                 enabled=bf16):
+                for s in range(0, len(pts), chunk):
+                    out.append(self.query(tokens, pts[None, s:s + chunk])[0])   # (chunk,)
+            if not out:
+                return np.zeros(0, dtype=np.float32)
+            return torch.cat(out).float().cpu().numpy()                         # (P,)
+
+        return sdf
+
+
+def build_vae(preset: str | VAEConfig = "classroom", **overrides) -> VecSetVAE:
+    """A :class:`VecSetVAE` from a preset name (or config), with field overrides."""
+    config = VAE_PRESETS[preset] if isinstance(preset, str) else preset
+    return VecSetVAE(replace(config, **overrides) if overrides else config)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

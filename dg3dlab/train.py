@@ -1,0 +1,303 @@
+"""Training loops with checkpoints, progress, exact resume and determinism.
+
+VAE (paper §3.1): truncated-SDF L1 on uniform + near-surface samples of fine *and* coarse
+shapes, plus a small KL term. Every random choice of step k (which shapes, which points,
+which SDF queries, which FPS start, the reparameterisation noise) is drawn from generators
+seeded by (seed, k) — so a resumed run reproduces an uninterrupted one exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ._atomic import atomic_write_text
+from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint
+from .data.pairs import PairDataset
+from .errors import CheckpointError, DataError
+from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
+
+
+@dataclass(frozen=True)
+class VAETrainConfig:
+    """Optimisation settings of the VAE.
+
+    fine_fraction: share of fine shapes in a batch (coarse ones are smooth: the easy half)
+    near_fraction: share of SDF queries drawn from the near-surface samples
+    truncation:    SDF targets and predictions are compared after clamping to ±truncation
+    """
+
+    steps: int = 6000
+    batch_size: int = 8
+    lr: float = 1e-3
+    warmup: int = 200
+    min_lr_ratio: float = 0.05
+    weight_decay: float = 0.01
+    grad_clip: float = 1.0
+    bf16: bool = True
+    n_sdf_queries: int = 2048
+    near_fraction: float = 0.75
+    truncation: float = 0.05
+    kl_weight: float = 1e-4
+    fine_fraction: float = 0.75
+    eval_every: int = 250
+    checkpoint_every: int = 250
+    eval_shapes: int = 16
+    seed: int = 0
+    n_pairs: int = 800
+    data_seed: int = 0
+    data_preset: str = "classroom"
+
+
+VAE_TRAIN_PRESETS: dict[str, VAETrainConfig] = {
+    "smoke": VAETrainConfig(steps=40, batch_size=4, warmup=5, n_sdf_queries=512, eval_every=20,
+                            checkpoint_every=20, eval_shapes=2, n_pairs=8, data_preset="smoke",
+                            bf16=False),
+    "lecture": VAETrainConfig(steps=1800, n_pairs=400),
+    "classroom": VAETrainConfig(),
+    "paper": VAETrainConfig(steps=200_000, batch_size=64, n_sdf_queries=16384, n_pairs=100_000,
+                            data_preset="paper", eval_every=2000, checkpoint_every=2000),
+}
+
+
+# ------------------------------------------------------------------ data in memory
+
+class VAETrainingData:
+    """Surface points and SDF samples of fine and coarse shapes, held in memory.
+
+    points/normals: (P, 2, N, 3) with kind 0 = fine, 1 = coarse; sdf_points (P, 2, S, 3);
+    sdf (P, 2, S); ``n_uniform`` leading samples are uniform, the rest near the surface.
+    """
+
+    def __init__(self, dataset: PairDataset, progress: bool = False):
+        if len(dataset) == 0:
+            raise DataError(f"{dataset.root}: no pairs in this split")
+        items = range(len(dataset))
+        if progress:
+            from tqdm.auto import tqdm
+            items = tqdm(items, desc="loading pairs", unit="pair", leave=False)
+        pts, nrm, qs, ds, fams = [], [], [], [], []
+        for i in items:
+            p = dataset[i]
+            pts.append(np.stack([p.fine_points, p.coarse_points]))
+            nrm.append(np.stack([p.fine_normals, p.coarse_normals]).astype(np.float16))
+            qs.append(np.stack([p.fine_sdf_points, p.coarse_sdf_points]))
+            ds.append(np.stack([p.fine_sdf, p.coarse_sdf]).astype(np.float16))
+            fams.append(p.family)
+        self.points, self.normals = np.stack(pts), np.stack(nrm)
+        self.sdf_points, self.sdf = np.stack(qs), np.stack(ds)
+        self.families = fams
+        self.n_uniform = int(dataset.manifest["config"]["n_sdf_uniform"])
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def batch(self, rng: np.random.Generator, batch_size: int, n_points: int, n_queries: int,
+              near_fraction: float, fine_fraction: float, shapes: np.ndarray | None = None,
+              kinds: np.ndarray | None = None) -> dict[str, torch.Tensor]:
+        """A random batch: points (B, n_points, 3), normals, queries (B, n_queries, 3), sdf (B, n_queries)."""
+        shapes = rng.integers(0, len(self), batch_size) if shapes is None else shapes
+        kinds = (rng.random(len(shapes)) >= fine_fraction).astype(int) if kinds is None else kinds
+        n_total = self.points.shape[2]
+        s_total = self.sdf.shape[2]
+        n_near = int(round(n_queries * near_fraction))
+        out = {"points": [], "normals": [], "queries": [], "sdf": []}
+        for s, k in zip(shapes, kinds):
+            pi = rng.choice(n_total, n_points, replace=n_points > n_total)
+            qi = np.concatenate([rng.integers(0, self.n_uniform, n_queries - n_near),
+                                 rng.integers(self.n_uniform, s_total, n_near)])
+            out["points"].append(self.points[s, k, pi])
+            out["normals"].append(self.normals[s, k, pi])
+            out["queries"].append(self.sdf_points[s, k, qi])
+            out["sdf"].append(self.sdf[s, k, qi])
+        return {key: torch.from_numpy(np.stack(v).astype(np.float32)) for key, v in out.items()}
+
+
+# ------------------------------------------------------------------ loss and schedule
+
+def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConfig,
+             generator: torch.Generator | None, query_seed: int | None, sample: bool = True):
+    """(total, sdf_l1, kl): L1 between clamped SDFs + kl_weight · per-element KL."""
+    enc_points, normals = batch["points"], batch["normals"]
+    query_points = model.select_query_points(enc_points, seed=query_seed)       # (B, M, 3)
+    out = model(enc_points, normals, batch["queries"], query_points=query_points,
+                sample=sample, generator=generator)
+    t = cfg.truncation
+    sdf_l1 = (out.sdf.float().clamp(-t, t) - batch["sdf"].clamp(-t, t)).abs().mean()
+    kl = out.encoded.kl().float()
+    return sdf_l1 + cfg.kl_weight * kl, sdf_l1, kl
+
+
+def lr_factor(step: int, cfg: VAETrainConfig) -> float:
+    """Linear warm-up, then cosine decay to ``min_lr_ratio``."""
+    if step < cfg.warmup:
+        return (step + 1) / cfg.warmup
+    progress = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def _step_generators(seed: int, step: int, device) -> tuple[np.random.Generator, torch.Generator]:
+    rng = np.random.default_rng([seed, step])
+    gen = torch.Generator(device=device).manual_seed(int(rng.integers(2 ** 62)))
+    return rng, gen
+
+
+@torch.no_grad()
+def evaluate_batch(model: VecSetVAE, data: VAETrainingData, cfg: VAETrainConfig, device) -> dict:
+    """Cheap held-out numbers on fixed shapes and queries: SDF L1 and sign accuracy near the surface."""
+    model.eval()
+    res = {}
+    n = min(cfg.eval_shapes, len(data))
+    for kind, name in ((0, "fine"), (1, "coarse")):
+        rng = np.random.default_rng([cfg.seed, 999, kind])
+        batch = data.batch(rng, n, model.config.n_points, 4096, cfg.near_fraction, 1.0,
+                           shapes=np.arange(n), kinds=np.full(n, kind))
+        batch = {k: v.to(device) for k, v in batch.items()}
+        _, l1, _ = vae_loss(model, batch, cfg, None, query_seed=cfg.seed, sample=False)
+        out = model(batch["points"], batch["normals"], batch["queries"],
+                    query_points=model.select_query_points(batch["points"], seed=cfg.seed),
+                    sample=False)
+        near = batch["sdf"].abs() < 0.02
+        sign_ok = ((out.sdf > 0) == (batch["sdf"] > 0))[near].float().mean()
+        res[f"{name}_sdf_l1"] = float(l1)
+        res[f"{name}_sign_acc_near"] = float(sign_ok)
+    model.train()
+    return res
+
+
+# ------------------------------------------------------------------ the loop
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    steps: int
+    seconds: float
+    history: list[dict] = field(default_factory=list)
+
+    @property
+    def final(self) -> dict:
+        return self.history[-1] if self.history else {}
+
+
+def state_path(weights_path: Path) -> Path:
+    """Where the resumable training state of ``weights_path`` lives (optimizer etc.)."""
+    return weights_path.with_name(weights_path.stem + ".state.pt")
+
+
+def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[VecSetVAE, dict]:
+    """Load a VAE weights checkpoint (kind 'vae'): the model in eval mode and the payload."""
+    payload = load_checkpoint(path, "vae", map_location=device)
+    try:
+        config = VAEConfig(**payload["model_config"])
+    except TypeError as exc:
+        raise CheckpointError(f"{path}: model config does not fit this version ({exc})") from None
+    model = VecSetVAE(config).to(device)
+    load_state_strict(model, payload["model"], path)
+    model.eval()
+    return model, payload
+
+
+def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainConfig,
+              data_root: str | Path, resume: bool = False, device: str = "cpu",
+              progress: bool = True, preset: str | None = None) -> TrainResult:
+    """Train a VAE on the pairs in ``data_root``; write weights to ``out`` and state beside it.
+
+    With ``resume`` the run continues from ``state_path(out)`` (same configs required) and
+    gives exactly the numbers an uninterrupted run would have given.
+    """
+    out = Path(out)
+    cfg = train_config
+    torch.manual_seed(cfg.seed)
+    model = VecSetVAE(model_config).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+                            betas=(0.9, 0.99))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
+    start, history, elapsed = 0, [], 0.0
+    spath = state_path(out)
+    if resume and spath.exists():
+        state = load_checkpoint(spath, "vae-train", map_location=device)
+        if state["model_config"] != asdict(model_config) or state["train_config"] != asdict(cfg):
+            raise CheckpointError(f"{spath}: was made with other settings; drop --resume or use the same preset/steps")
+        load_state_strict(model, state["model"], spath)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start, history, elapsed = state["step"], state["history"], state["seconds"]
+    train_data = VAETrainingData(PairDataset(data_root, "train"), progress=progress)
+    held_data = VAETrainingData(PairDataset(data_root, "heldout"), progress=progress)
+    data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
+                 "manifest_seed": PairDataset(data_root).manifest["seed"],
+                 "config_digest": PairDataset(data_root).manifest["config_digest"]}
+    autocast = torch.autocast("cpu" if str(device).startswith("cpu") else "cuda",
+                              dtype=torch.bfloat16, enabled=cfg.bf16)
+
+    def save(step: int):
+        common = {"model_config": asdict(model_config), "train_config": asdict(cfg),
+                  "history": history, "step": step, "seconds": elapsed, "data": data_info,
+                  "preset": preset}
+        save_checkpoint(out, {"kind": "vae", "model": model.state_dict(), **common})
+        save_checkpoint(spath, {"kind": "vae-train", "model": model.state_dict(),
+                                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                                **common})
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=cfg.steps, initial=start, desc="train-vae", unit="step")
+    model.train()
+    t_last = time.perf_counter()
+    running = None
+    for step in range(start, cfg.steps):
+        rng, gen = _step_generators(cfg.seed, step, device)
+        batch = train_data.batch(rng, cfg.batch_size, model_config.n_points, cfg.n_sdf_queries,
+                                 cfg.near_fraction, cfg.fine_fraction)
+        batch = {k: v.to(device) for k, v in batch.items()}
+        with autocast:
+            loss, l1, kl = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        sched.step()
+        l1_value = float(l1.detach())
+        running = l1_value if running is None else 0.95 * running + 0.05 * l1_value
+        now = time.perf_counter()
+        elapsed += now - t_last
+        t_last = now
+        done = step + 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(l1=f"{running:.4f}", kl=f"{float(kl.detach()):.3f}")
+        if done % cfg.eval_every == 0 or done == cfg.steps:
+            record = {"step": done, "seconds": round(elapsed, 1), "train_sdf_l1": running,
+                      "kl": float(kl.detach()), "lr": sched.get_last_lr()[0],
+                      **evaluate_batch(model, held_data, cfg, device)}
+            history.append(record)
+            if bar is not None:
+                bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
+                                      for k, v in record.items()}))
+            t_last = time.perf_counter()
+        if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+            save(done)
+            t_last = time.perf_counter()
+    if bar is not None:
+        bar.close()
+    if start >= cfg.steps and not out.exists():
+        save(cfg.steps)
+    atomic_write_text(out.with_suffix(".history.json"), json.dumps(history, indent=1))
+    return TrainResult(out, cfg.steps, elapsed, history)
+
+
+def vae_presets(name: str, steps: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:
+    """The (model, training) configs of a preset, optionally with another step count."""
+    if name not in VAE_PRESETS or name not in VAE_TRAIN_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(VAE_TRAIN_PRESETS)}")
+    tc = VAE_TRAIN_PRESETS[name]
+    if steps is not None:
+        tc = replace(tc, steps=steps)
+    return VAE_PRESETS[name], tc

@@ -1,0 +1,58 @@
+import json
+import subprocess
+import sys
+
+import pytest
+import trimesh
+
+from dg3dlab.cli import main
+from dg3dlab.geometry.io import load_mesh, save_mesh
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "dg3dlab.cli", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def test_every_bad_input_gives_one_line_exit_2_and_no_output(bad_meshes, tmp_path, capsys):
+    for name, (path, _expected) in bad_meshes.items():
+        out = tmp_path / f"{name}_out.ply"
+        code = main(["degrade", str(path), "-o", str(out)])
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert code == 2, name
+        assert len(lines) == 1 and lines[0].startswith("dg3dlab: error: "), (name, captured.err)
+        assert not out.exists(), name
+    assert not any(tmp_path.iterdir())  # no temp files either
+
+
+@pytest.mark.parametrize("case", ["png_renamed", "truncated_ply", "missing"])
+def test_bad_input_in_a_real_process_has_no_traceback(bad_meshes, tmp_path, case):
+    path, _ = bad_meshes[case]
+    r = run_cli("degrade", path, "-o", tmp_path / "out.obj")
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out.obj").exists()
+
+
+def test_degrade_writes_result_in_the_input_frame(tmp_path):
+    mesh = trimesh.creation.icosphere(3, radius=20.0).apply_translation([100, -50, 7])
+    src = save_mesh(mesh, tmp_path / "big ball.STL")
+    dst = tmp_path / "coarse.obj"
+    r = run_cli("degrade", src, "-o", dst, "--method", "lowres")
+    assert r.returncode == 0, r.stderr
+    out = load_mesh(dst)
+    assert abs(out.bounds.mean(0) - [100, -50, 7]).max() < 1.0   # same place
+    assert abs((out.bounds[1] - out.bounds[0]).max() - 40) < 2.0  # same size
+
+
+def test_compare_json(tmp_path, capsys):
+    a = save_mesh(trimesh.creation.icosphere(4, radius=0.3), tmp_path / "a.ply")
+    assert main(["compare", str(a), str(a), "--json", "--points", "20000"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["iou"] > 0.99 and m["fscore"] > 0.99
+
+
+def test_usage_errors_exit_nonzero_without_traceback():
+    r = run_cli("pairs", "--n", "0", "--out", "x")
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "positive" in r.stderr

@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+
+from dg3dlab.config import pair_preset
+from dg3dlab.data.degrade import (DEGRADATIONS, SparseViewParams, carve, degrade,
+                                  degradation_params, depth_map, sdf_on_cells)
+from dg3dlab.data.pairs import make_fine, pair_seed
+from dg3dlab.metrics import compare_meshes
+
+
+def sphere_sdf(p):
+    return np.linalg.norm(p, axis=1) - 0.3
+
+
+def test_depth_map_of_a_sphere_closed_form():
+    res, extent = 40, 1.0
+    grid = sdf_on_cells(sphere_sdf, res, extent)
+    d = depth_map(grid, axis=0, positive_side=True)          # camera on +x, looking at −x
+    h = extent / res
+    c = -extent / 2 + (np.arange(res) + 0.5) * h
+    y, z = np.meshgrid(c, c, indexing="ij")
+    r2 = 0.09 - y ** 2 - z ** 2
+    hit = r2 > (0.01 ** 2)
+    # index along the ray t ↔ x = c[res-1-t]; first surface at x = sqrt(r2)
+    expected = (c[-1] - np.sqrt(np.maximum(r2, 0))) / h
+    assert np.isinf(d[~(r2 > 0)]).all()
+    assert np.abs(d[hit] - expected[hit]).max() < 0.35       # sub-cell accurate (linear interp)
+
+
+def test_carving_with_exact_depths_recovers_a_convex_shape():
+    res = 40
+    grid = sdf_on_cells(sphere_sdf, res, 1.0)
+    views = SparseViewParams().views
+    occupied = carve([depth_map(grid, a, s) for a, s in views], views, res)
+    truth = grid < 0
+    iou = (occupied & truth).sum() / (occupied | truth).sum()
+    assert iou > 0.9 and (truth & ~occupied).sum() < 0.02 * truth.sum()  # a hull never cuts in
+
+
+@pytest.fixture(scope="module")
+def gear():
+    rng = pair_seed(0, 2)
+    _shape, fine, _norm, sdf = make_fine("gear", rng, pair_preset("classroom"))
+    return fine, sdf
+
+
+@pytest.mark.parametrize("name", sorted(DEGRADATIONS))
+def test_degradations_stay_in_frame_and_are_deterministic(name, gear):
+    fine, sdf = gear
+    a = degrade(name, fine, sdf, seed=3)
+    b = degrade(name, fine, sdf, seed=3)
+    assert np.array_equal(a.vertices, b.vertices)
+    assert np.abs(a.bounds - fine.bounds).max() < 0.08   # same frame, same place, same size
+    assert degradation_params(name)  # documented defaults for the manifest
+
+
+def test_sparse_view_default_removes_detail_but_keeps_the_shape(gear):
+    fine, sdf = gear
+    coarse = degrade("sparse_view", fine, sdf, seed=0)
+    m = compare_meshes(coarse, fine, n_points=30000, gt_inside=lambda p: sdf(p) < 0)
+    assert m.iou > 0.75 and m.fscore < 0.7, m
+
+
+def test_noise_changes_with_seed(gear):
+    fine, sdf = gear
+    a, b = (degrade("sparse_view", fine, sdf, seed=s) for s in (0, 1))
+    assert len(a.vertices) != len(b.vertices) or not np.array_equal(a.vertices, b.vertices)
+
+
+def test_unknown_degradation():
+    with pytest.raises(ValueError, match="sparse_view"):
+        degrade("blur", None)

@@ -1,0 +1,112 @@
+import json
+import os
+
+import numpy as np
+import pytest
+
+from dg3dlab.config import pair_preset
+from dg3dlab.data.pairs import (PairDataset, generate_pairs, load_pair, make_pair, pair_path,
+                                pair_split, save_pair)
+from dg3dlab.data.shapes import FAMILIES
+from dg3dlab.errors import DataError
+
+SMOKE = pair_preset("smoke")
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return make_pair(1, seed=0, config=SMOKE)
+
+
+def test_pair_contents(pair):
+    n, s = SMOKE.n_surface_points, SMOKE.n_sdf_uniform + SMOKE.n_sdf_near
+    assert pair.fine_points.shape == (n, 3) and pair.coarse_normals.shape == (n, 3)
+    assert pair.fine_sdf_points.shape == (s, 3) and pair.coarse_sdf.shape == (s,)
+    assert pair.image.shape == (SMOKE.image_resolution, SMOKE.image_resolution, 3)
+    assert pair.image.dtype == np.uint8 and pair.image.min() < 200 and pair.image.max() == 255
+    lo, hi = pair.fine_mesh.bounds
+    assert np.isclose((hi - lo).max(), 1.0, atol=1e-6) and np.allclose((lo + hi) / 2, 0, atol=1e-6)
+    assert pair.family == FAMILIES[1]
+
+
+def test_fine_sdf_samples_match_the_fine_mesh(pair):
+    from dg3dlab.geometry.sdf import MeshSDF
+
+    # the stored (analytic) SDF agrees in sign with the marching-cubes fine mesh away from it
+    d_mesh = MeshSDF(pair.fine_mesh)(pair.fine_sdf_points)
+    clear = np.abs(pair.fine_sdf) > 0.02
+    assert np.mean(np.sign(d_mesh[clear]) == np.sign(pair.fine_sdf[clear])) > 0.99
+    near = np.abs(pair.fine_sdf) < 0.05
+    assert np.median(np.abs(d_mesh[near] - pair.fine_sdf[near])) < 0.005
+
+
+def test_near_surface_samples_are_near(pair):
+    near = pair.fine_sdf[SMOKE.n_sdf_uniform:]
+    assert np.median(np.abs(near)) < 0.02
+
+
+def test_same_seed_same_pair_other_seed_other_pair(pair):
+    again = make_pair(1, seed=0, config=SMOKE)
+    other = make_pair(1, seed=1, config=SMOKE)
+    assert np.array_equal(pair.fine_points, again.fine_points)
+    assert np.array_equal(pair.coarse_mesh.vertices, again.coarse_mesh.vertices)
+    assert np.array_equal(pair.image, again.image)
+    assert not np.array_equal(pair.fine_points, other.fine_points)
+
+
+def test_save_load_round_trip(pair, tmp_path):
+    path = save_pair(pair, tmp_path / "p.npz")
+    back = load_pair(path)
+    assert back.family == pair.family and back.params == pair.params
+    assert np.array_equal(back.fine_points, pair.fine_points)
+    assert np.allclose(back.fine_normals, pair.fine_normals, atol=1e-3)   # fp16
+    assert np.allclose(back.fine_sdf, pair.fine_sdf, atol=1e-3, rtol=1e-3)
+    assert np.array_equal(back.coarse_mesh.faces, pair.coarse_mesh.faces)
+    assert os.path.getsize(path) < 1_000_000
+
+
+def test_corrupt_pair_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(DataError, match="corrupt"):
+        load_pair(bad)
+
+
+def test_split_is_fixed_by_seed_and_index():
+    splits = [pair_split(0, i, 0.1) for i in range(2000)]
+    assert abs(splits.count("heldout") / 2000 - 0.1) < 0.02
+    assert splits == [pair_split(0, i, 0.1) for i in range(2000)]
+    assert splits != [pair_split(1, i, 0.1) for i in range(2000)]
+
+
+def test_generate_reuses_resumes_and_repairs(tmp_path):
+    out = tmp_path / "ds"
+    r1 = generate_pairs(out, 3, seed=0, config=SMOKE, progress=False)
+    assert (r1.generated, r1.reused) == (3, 0)
+    first = pair_path(out, 0).read_bytes()
+    r2 = generate_pairs(out, 4, seed=0, config=SMOKE, progress=False)   # grow: only the new one
+    assert (r2.generated, r2.reused) == (1, 3)
+    assert pair_path(out, 0).read_bytes() == first
+    pair_path(out, 2).write_bytes(b"half a file")                       # a crash's leftovers
+    pair_path(out, 3).unlink()
+    r3 = generate_pairs(out, 4, seed=0, config=SMOKE, progress=False)
+    assert (r3.generated, r3.reused) == (2, 2)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert sorted(manifest["split"]["train"] + manifest["split"]["heldout"]) == [0, 1, 2, 3]
+    ds = PairDataset(out)
+    assert len(ds) == 4 and ds[2].index == 2
+    assert not [p for p in (out / "pairs").iterdir() if ".tmp" in p.name]
+
+
+def test_parallel_generation_equals_serial(tmp_path):
+    generate_pairs(tmp_path / "a", 2, seed=5, config=SMOKE, workers=1, progress=False)
+    generate_pairs(tmp_path / "b", 2, seed=5, config=SMOKE, workers=2, progress=False)
+    for i in range(2):
+        a, b = load_pair(pair_path(tmp_path / "a", i)), load_pair(pair_path(tmp_path / "b", i))
+        assert np.array_equal(a.fine_sdf_points, b.fine_sdf_points)
+        assert np.array_equal(a.coarse_mesh.vertices, b.coarse_mesh.vertices)
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path):
+    with pytest.raises(DataError, match="dg3dlab pairs"):
+        PairDataset(tmp_path / "none")
