@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
+
+
+argv_used: list[str] | None = None  # the arguments main() was called with (for manifests)
 
 
 def _positive_int(text: str) -> int:
@@ -110,9 +114,39 @@ def cmd_train_vae(args) -> int:
                       args.workers, args.quiet)
     result = train_vae(args.out, model_cfg, train_cfg, root, resume=args.resume,
                        device=args.device, progress=not args.quiet, preset=args.preset)
+    _update_manifest(Path(args.out), {
+        "command": "dg3dlab " + " ".join(shlex.quote(a) for a in (argv_used or sys.argv[1:])),
+        "commit": _git_commit(), "preset": args.preset, "device": args.device,
+        "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
+        "steps": result.steps, "train_seconds": round(result.seconds, 1),
+        "final_heldout_batch": result.final, "machine": _machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")
     return 0
+
+
+def _git_commit() -> str:
+    from .data.samples import _git_commit as commit
+
+    return commit()
+
+
+def _machine() -> str:
+    import os
+    import platform
+
+    return f"{platform.machine()} {os.cpu_count()} cores, {platform.system()}"
+
+
+def _update_manifest(ckpt: Path, fields: dict) -> Path:
+    """Merge ``fields`` into ``<ckpt>.manifest.json`` (atomic)."""
+    from ._atomic import atomic_write_text
+
+    path = ckpt.with_suffix(".manifest.json")
+    data = json.loads(path.read_text()) if path.exists() else {}
+    data.update(fields)
+    atomic_write_text(path, json.dumps(data, indent=1))
+    return path
 
 
 def cmd_eval_vae(args) -> int:
@@ -128,6 +162,11 @@ def cmd_eval_vae(args) -> int:
     report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json))
     print(json.dumps(report.as_json()) if args.json else report.table())
+    if args.record:
+        _update_manifest(ckpt, {"eval": {
+            "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
+                       f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else ""),
+            "commit": _git_commit(), **report.as_json()}})
     return 0
 
 
@@ -224,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default="cpu")
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
 
@@ -236,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     from .errors import Dg3dError
     from .geometry.grid import EmptySurfaceError
 
+    global argv_used
+    argv_used = list(argv) if argv is not None else None
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -205,11 +205,13 @@ def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Ve
 
 def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainConfig,
               data_root: str | Path, resume: bool = False, device: str = "cpu",
-              progress: bool = True, preset: str | None = None) -> TrainResult:
+              progress: bool = True, preset: str | None = None,
+              stop_after: int | None = None) -> TrainResult:
     """Train a VAE on the pairs in ``data_root``; write weights to ``out`` and state beside it.
 
     With ``resume`` the run continues from ``state_path(out)`` (same configs required) and
-    gives exactly the numbers an uninterrupted run would have given.
+    gives exactly the numbers an uninterrupted run would have given. ``stop_after`` ends this
+    run early after that many total steps (with a checkpoint) — a controlled interruption.
     """
     out = Path(out)
     cfg = train_config
@@ -252,6 +254,7 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
     model.train()
     t_last = time.perf_counter()
     running = None
+    done = start
     for step in range(start, cfg.steps):
         rng, gen = _step_generators(cfg.seed, step, device)
         batch = train_data.batch(rng, cfg.batch_size, model_config.n_points, cfg.n_sdf_queries,
@@ -282,15 +285,17 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
                 bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
                                       for k, v in record.items()}))
             t_last = time.perf_counter()
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+        if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
             save(done)
             t_last = time.perf_counter()
+        if done == stop_after:
+            break
     if bar is not None:
         bar.close()
     if start >= cfg.steps and not out.exists():
         save(cfg.steps)
     atomic_write_text(out.with_suffix(".history.json"), json.dumps(history, indent=1))
-    return TrainResult(out, cfg.steps, elapsed, history)
+    return TrainResult(out, done if start < cfg.steps else cfg.steps, elapsed, history)
 
 
 def vae_presets(name: str, steps: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:

@@ -1,0 +1,109 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from dg3dlab.autoencoding import decode_token_subset, encode_surface, reconstruct
+from dg3dlab.checkpoint import load_checkpoint
+from dg3dlab.cli import main
+from dg3dlab.config import pair_preset
+from dg3dlab.data.pairs import PairDataset, generate_pairs
+from dg3dlab.errors import CheckpointError
+from dg3dlab.train import build_vae_from_checkpoint, lr_factor, state_path, train_vae, vae_presets
+
+MODEL, TRAIN = vae_presets("smoke")
+TRAIN = replace(TRAIN, steps=12, eval_every=6, checkpoint_every=6)
+
+
+@pytest.fixture(scope="module")
+def pairs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pairs")
+    generate_pairs(root, 6, seed=0, config=pair_preset("smoke"), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(pairs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("vae") / "vae.pt"
+    return train_vae(out, MODEL, TRAIN, pairs, progress=False)
+
+
+def _weights(path):
+    return load_checkpoint(path, "vae")["model"]
+
+
+def test_training_writes_weights_state_and_history(trained):
+    assert trained.checkpoint.exists() and state_path(trained.checkpoint).exists()
+    assert [h["step"] for h in trained.history] == [6, 12]
+    assert all(np.isfinite(v) for h in trained.history for v in h.values())
+    assert trained.checkpoint.with_suffix(".history.json").exists()
+
+
+def test_same_seed_same_weights(trained, pairs, tmp_path):
+    again = train_vae(tmp_path / "again.pt", MODEL, TRAIN, pairs, progress=False)
+    a, b = _weights(trained.checkpoint), _weights(again.checkpoint)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_equals_uninterrupted(trained, pairs, tmp_path):
+    out = tmp_path / "resumed.pt"
+    first = train_vae(out, MODEL, TRAIN, pairs, progress=False, stop_after=5)
+    assert first.steps == 5 and load_checkpoint(state_path(out), "vae-train")["step"] == 5
+    train_vae(out, MODEL, TRAIN, pairs, resume=True, progress=False)
+    a, b = _weights(trained.checkpoint), _weights(out)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_with_other_settings_is_refused(trained, pairs, tmp_path):
+    out = tmp_path / "x.pt"
+    train_vae(out, MODEL, TRAIN, pairs, progress=False, stop_after=2)
+    with pytest.raises(CheckpointError, match="other settings"):
+        train_vae(out, MODEL, replace(TRAIN, lr=0.5), pairs, resume=True, progress=False)
+
+
+def test_corrupt_and_mismatched_checkpoints_give_clear_errors(trained, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(trained.checkpoint.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        build_vae_from_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="expected 'vae'"):
+        build_vae_from_checkpoint(state_path(trained.checkpoint))
+    payload = torch.load(trained.checkpoint, weights_only=True)
+    payload["model_config"]["width"] = 48                       # another preset's shape
+    torch.save(payload, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        build_vae_from_checkpoint(tmp_path / "other.pt")
+    payload = torch.load(trained.checkpoint, weights_only=True)
+    first = next(iter(payload["model"]))
+    payload["model"][first] = payload["model"][first] + 1       # flipped bits
+    torch.save(payload, tmp_path / "flipped.pt")
+    with pytest.raises(CheckpointError, match="checksum"):
+        build_vae_from_checkpoint(tmp_path / "flipped.pt")
+
+
+def test_cli_rejects_corrupt_checkpoint_in_one_line(trained, tmp_path, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert main(["eval-vae", "--ckpt", str(bad), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "corrupt" in err[0]
+
+
+def test_lr_schedule_warmup_then_cosine():
+    cfg = replace(TRAIN, steps=100, warmup=10, min_lr_ratio=0.1)
+    assert lr_factor(0, cfg) == pytest.approx(0.1) and lr_factor(9, cfg) == pytest.approx(1.0)
+    assert lr_factor(10, cfg) == pytest.approx(1.0) and lr_factor(100, cfg) == pytest.approx(0.1)
+    assert lr_factor(55, cfg) == pytest.approx(0.1 + 0.9 * 0.5)
+
+
+def test_reconstruct_and_token_subset(trained, pairs):
+    model, _ = build_vae_from_checkpoint(trained.checkpoint)
+    pair = PairDataset(pairs)[0]
+    enc = encode_surface(model, pair.fine_points, pair.fine_normals, seed=1)
+    assert enc.z.shape == (1, MODEL.n_tokens, MODEL.latent_channels)
+    again = encode_surface(model, pair.fine_points, pair.fine_normals, seed=1)
+    assert torch.equal(enc.z, again.z)                          # deterministic given the seed
+    _mesh, kept = decode_token_subset(model, pair.fine_points, pair.fine_normals,
+                                      keep=lambda q: (q > 0).all(axis=1), resolution=24)
+    assert len(kept) < MODEL.n_tokens and (kept > 0).all()
