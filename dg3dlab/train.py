@@ -33,7 +33,7 @@ class VAETrainConfig:
     truncation:    SDF targets and predictions are compared after clamping to ±truncation
     """
 
-    steps: int = 6000
+    steps: int = 12000
     batch_size: int = 8
     lr: float = 1e-3
     warmup: int = 200

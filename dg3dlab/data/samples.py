@@ -70,14 +70,15 @@ def _git_commit() -> str:
         return "unknown"
 
 
-def export_samples(out_dir: str | os.PathLike, seed: int = 2025, preset: str = "classroom") -> Path:
+def export_samples(out_dir: str | os.PathLike, seed: int = 2025, preset: str = "classroom",
+                   families: tuple[str, ...] = FAMILIES) -> Path:
     """Make one pair per family with ``seed`` and write its meshes, prompt and a README table."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config = pair_preset(preset)
     rows = []
     t0 = time.perf_counter()
-    for i, family in enumerate(FAMILIES):
+    for i, family in enumerate(families):
         pair = make_pair(i, seed, config, family=family)
         save_mesh(pair.fine_mesh, out / f"{family}_fine.ply")
         save_mesh(pair.coarse_mesh, out / f"{family}_coarse.ply")
@@ -88,6 +89,7 @@ def export_samples(out_dir: str | os.PathLike, seed: int = 2025, preset: str = "
                      "fscore": m.fscore, "iou": m.iou, "params": pair.params})
     seconds = time.perf_counter() - t0
     manifest = {"command": f"dg3dlab samples --out {out_dir} --seed {seed}", "commit": _git_commit(),
+                "families": list(families),
                 "seed": seed, "preset": preset, "degradation": config.degradation,
                 "seconds": round(seconds, 1), "samples": rows}
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1))
