@@ -30,7 +30,7 @@ class VAETrainConfig:
 
     fine_fraction: share of fine shapes in a batch (coarse ones are smooth: the easy half)
     near_fraction: share of SDF queries drawn from the near-surface samples
-    truncation:    SDF targets and predictions are compared after clamping to ±truncation
+    truncation:    SDF targets are clamped to ±truncation (a truncated-SDF regression)
     """
 
     steps: int = 12000
@@ -123,13 +123,15 @@ class VAETrainingData:
 
 def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConfig,
              generator: torch.Generator | None, query_seed: int | None, sample: bool = True):
-    """(total, sdf_l1, kl): L1 between clamped SDFs + kl_weight · per-element KL."""
+    """(total, sdf_l1, kl): L1 to the SDF truncated at ±truncation + kl_weight · per-element KL."""
     enc_points, normals = batch["points"], batch["normals"]
     query_points = model.select_query_points(enc_points, seed=query_seed)       # (B, M, 3)
     out = model(enc_points, normals, batch["queries"], query_points=query_points,
                 sample=sample, generator=generator)
     t = cfg.truncation
-    sdf_l1 = (out.sdf.float().clamp(-t, t) - batch["sdf"].clamp(-t, t)).abs().mean()
+    # Clamp only the target: clamping the prediction too would zero the gradient wherever the
+    # (untrained) network answers beyond ±t — it then never starts learning.
+    sdf_l1 = (out.sdf.float() - batch["sdf"].clamp(-t, t)).abs().mean()
     kl = out.encoded.kl().float()
     return sdf_l1 + cfg.kl_weight * kl, sdf_l1, kl
 
