@@ -54,11 +54,18 @@ def test_degradations_stay_in_frame_and_are_deterministic(name, gear):
     assert degradation_params(name)  # documented defaults for the manifest
 
 
-def test_sparse_view_default_removes_detail_but_keeps_the_shape(gear):
-    fine, sdf = gear
-    coarse = degrade("sparse_view", fine, sdf, seed=0)
-    m = compare_meshes(coarse, fine, n_points=30000, gt_inside=lambda p: sdf(p) < 0)
-    assert m.iou > 0.75 and m.fscore < 0.7, m
+def test_sparse_view_default_removes_detail_but_keeps_the_shape():
+    """The foundation's severity bar, on four families: F@0.01 in [0.3, 0.6], IoU ≥ 0.8 on average."""
+    config = pair_preset("classroom")
+    f_scores, ious = [], []
+    for index, family in enumerate(("gear", "vase", "barrel", "heat_sink")):
+        _shape, fine, _norm, sdf = make_fine(family, pair_seed(0, index), config)
+        coarse = degrade("sparse_view", fine, sdf, seed=index)
+        m = compare_meshes(coarse, fine, n_points=30000, gt_inside=lambda p: sdf(p) < 0)
+        f_scores.append(m.fscore)
+        ious.append(m.iou)
+    assert 0.3 <= np.mean(f_scores) <= 0.6, f_scores
+    assert np.mean(ious) >= 0.8 and min(ious) > 0.65, ious
 
 
 def test_noise_changes_with_seed(gear):

@@ -50,7 +50,8 @@ def run_demo(samples: str | Path | None, out_dir: str | Path, n_points: int = 50
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     items = list_samples(samples)
-    fig, axes = plt.subplots(len(items), 3, figsize=(7.5, 2.5 * len(items)), squeeze=False)
+    # Families as columns, stages as rows: a wide picture that reads left to right.
+    fig, axes = plt.subplots(3, len(items), figsize=(1.9 * len(items), 6.4), squeeze=False)
     rows = []
     for i, s in enumerate(items):
         fine, _ = normalize_mesh(load_mesh(s.fine))
@@ -58,18 +59,20 @@ def run_demo(samples: str | Path | None, out_dir: str | Path, n_points: int = 50
         m = compare_meshes(coarse, fine, n_points=n_points, seed=i)
         rows.append({"family": s.family, "chamfer_l1": m.chamfer_l1, "fscore": m.fscore,
                      "iou": m.iou, "normal_consistency": m.normal_consistency})
-        panels = [np.asarray(Image.open(s.prompt)), render_mesh(fine, THREE_QUARTER).rgb(),
-                  render_mesh(coarse, THREE_QUARTER).rgb()]
-        titles = ["prompt image", f"fine ({len(fine.faces):,} faces)",
-                  f"coarse: F@1% {m.fscore:.2f}, IoU {m.iou:.2f}"]
-        for ax, img, title in zip(axes[i], panels, titles):
+        panels = [np.asarray(Image.open(s.prompt).convert("RGB")),
+                  render_mesh(fine, THREE_QUARTER).rgb(), render_mesh(coarse, THREE_QUARTER).rgb()]
+        titles = [s.family.replace("_", " "), f"{len(fine.faces) / 1000:.0f}k faces",
+                  f"F@1% {m.fscore:.2f} · IoU {m.iou:.2f}"]
+        for ax, img, title in zip(axes[:, i], panels, titles):
             ax.imshow(img)
             ax.set_title(title, fontsize=8)
             ax.set_xticks([])
             ax.set_yticks([])
-        axes[i, 0].set_ylabel(s.family, fontsize=9)
-    fig.suptitle(f"dg3dlab demo — {DEFAULT_DEGRADATION} degradation of the shipped samples", fontsize=10)
-    fig.tight_layout()
+    for ax, label in zip(axes[:, 0], ("prompt image", "fine", f"coarse ({DEFAULT_DEGRADATION})")):
+        ax.set_ylabel(label, fontsize=9)
+    fig.suptitle("dg3dlab demo: the shipped fine samples and their sparse-view-style coarse "
+                 "partners (coarse vs fine: F-score at 1 % of the box, volumetric IoU)", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
     picture = out / "demo.png"
     with atomic_path(picture) as tmp:
         fig.savefig(tmp, dpi=90)
