@@ -170,6 +170,22 @@ def cmd_eval_vae(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    import os
+
+    import torch
+
+    from .bench import format_rows, run_bench
+
+    rows = run_bench(quick=args.quick)
+    if args.json:
+        print(json.dumps({"threads": torch.get_num_threads(), "cpus": os.cpu_count(),
+                          "rows": [r.as_dict() for r in rows]}))
+    else:
+        print(format_rows(rows))
+    return 0
+
+
 def cmd_info(args) -> int:
     import platform
 
@@ -266,6 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
+
+    s = sub.add_parser("bench", help="time the hot paths against baselines measured in the same run")
+    s.add_argument("--quick", action="store_true", help="smaller sizes (seconds)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("info", help="versions and backends in use")
     s.set_defaults(func=cmd_info)

@@ -56,3 +56,13 @@ def test_compare_json(tmp_path, capsys):
 def test_usage_errors_exit_nonzero_without_traceback():
     r = run_cli("pairs", "--n", "0", "--out", "x")
     assert r.returncode == 2 and "Traceback" not in r.stderr and "positive" in r.stderr
+
+
+def test_pairs_command_makes_and_reuses(tmp_path, capsys):
+    out = tmp_path / "pairs"
+    args = ["pairs", "--n", "2", "--seed", "4", "--out", str(out), "--preset", "smoke", "--quiet"]
+    assert main(args) == 0
+    assert "2 made, 0 reused" in capsys.readouterr().out
+    assert main(args) == 0
+    assert "0 made, 2 reused" in capsys.readouterr().out
+    assert json.loads((out / "manifest.json").read_text())["seed"] == 4
