@@ -98,7 +98,9 @@ def _pairs_for(preset_name: str, n: int, seed: int, data: str | None, workers: i
     from .config import pair_preset
     from .data.pairs import generate_pairs
 
-    root = Path(data) if data else Path("runs") / f"pairs-{preset_name}-n{n}-s{seed}"
+    # One folder per (preset, seed): pair i depends only on (seed, i), so a smaller or larger
+    # request reuses every pair already made.
+    root = Path(data) if data else Path("runs") / f"pairs-{preset_name}-s{seed}"
     if data and (root / "manifest.json").exists():
         return root
     generate_pairs(root, n, seed=seed, config=pair_preset(preset_name), workers=workers,
