@@ -13,9 +13,6 @@ import sys
 from pathlib import Path
 
 
-argv_used: list[str] | None = None  # the arguments main() was called with (for manifests)
-
-
 def _positive_int(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -116,28 +113,17 @@ def cmd_train_vae(args) -> int:
                       args.workers, args.quiet)
     result = train_vae(args.out, model_cfg, train_cfg, root, resume=args.resume,
                        device=args.device, progress=not args.quiet, preset=args.preset)
+    from ._provenance import git_commit, machine
+
     _update_manifest(Path(args.out), {
-        "command": "dg3dlab " + " ".join(shlex.quote(a) for a in (argv_used or sys.argv[1:])),
-        "commit": _git_commit(), "preset": args.preset, "device": args.device,
+        "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
+        "commit": git_commit(), "preset": args.preset, "device": args.device,
         "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
         "steps": result.steps, "train_seconds": round(result.seconds, 1),
-        "final_heldout_batch": result.final, "machine": _machine()})
+        "final_heldout_batch": result.final, "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")
     return 0
-
-
-def _git_commit() -> str:
-    from .data.samples import _git_commit as commit
-
-    return commit()
-
-
-def _machine() -> str:
-    import os
-    import platform
-
-    return f"{platform.machine()} {os.cpu_count()} cores, {platform.system()}"
 
 
 def _update_manifest(ckpt: Path, fields: dict) -> Path:
@@ -165,10 +151,12 @@ def cmd_eval_vae(args) -> int:
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json))
     print(json.dumps(report.as_json()) if args.json else report.table())
     if args.record:
+        from ._provenance import git_commit
+
         _update_manifest(ckpt, {"eval": {
             "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
                        f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else ""),
-            "commit": _git_commit(), **report.as_json()}})
+            "commit": git_commit(), **report.as_json()}})
     return 0
 
 
@@ -195,13 +183,15 @@ def cmd_info(args) -> int:
     import torch
     import trimesh
 
+    from importlib.metadata import version
+
     from . import __version__
-    from .geometry.sdf import distance_backend
     from .viz.headless import egl_available
 
     info = {"dg3dlab": __version__, "python": platform.python_version(), "torch": torch.__version__,
             "numpy": numpy.__version__, "trimesh": trimesh.__version__,
-            "mesh_distance_backend": distance_backend(), "egl": egl_available(),
+            "libigl": version("libigl"), "fpsample": version("fpsample"),
+            "mesh_distance": "libigl AABB tree + fast winding number", "egl": egl_available(),
             "threads": torch.get_num_threads()}
     print(json.dumps(info, indent=1))
     return 0
@@ -299,10 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     from .errors import Dg3dError
     from .geometry.grid import EmptySurfaceError
 
-    global argv_used
-    argv_used = list(argv) if argv is not None else None
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in manifests
     try:
         return args.func(args)
     except (Dg3dError, EmptySurfaceError) as exc:

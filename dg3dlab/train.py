@@ -123,7 +123,7 @@ class VAETrainingData:
 
 def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConfig,
              generator: torch.Generator | None, query_seed: int | None, sample: bool = True):
-    """(total, sdf_l1, kl): L1 to the SDF truncated at ±truncation + kl_weight · per-element KL."""
+    """(total, sdf_l1, kl, predicted sdf (B, Q)): L1 to the SDF truncated at ±truncation + kl_weight · KL."""
     enc_points, normals = batch["points"], batch["normals"]
     query_points = model.select_query_points(enc_points, seed=query_seed)       # (B, M, 3)
     out = model(enc_points, normals, batch["queries"], query_points=query_points,
@@ -133,7 +133,7 @@ def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConf
     # (untrained) network answers beyond ±t — it then never starts learning.
     sdf_l1 = (out.sdf.float() - batch["sdf"].clamp(-t, t)).abs().mean()
     kl = out.encoded.kl().float()
-    return sdf_l1 + cfg.kl_weight * kl, sdf_l1, kl
+    return sdf_l1 + cfg.kl_weight * kl, sdf_l1, kl, out.sdf
 
 
 def lr_factor(step: int, cfg: VAETrainConfig) -> float:
@@ -161,12 +161,9 @@ def evaluate_batch(model: VecSetVAE, data: VAETrainingData, cfg: VAETrainConfig,
         batch = data.batch(rng, n, model.config.n_points, 4096, cfg.near_fraction, 1.0,
                            shapes=np.arange(n), kinds=np.full(n, kind))
         batch = {k: v.to(device) for k, v in batch.items()}
-        _, l1, _ = vae_loss(model, batch, cfg, None, query_seed=cfg.seed, sample=False)
-        out = model(batch["points"], batch["normals"], batch["queries"],
-                    query_points=model.select_query_points(batch["points"], seed=cfg.seed),
-                    sample=False)
+        _, l1, _, pred = vae_loss(model, batch, cfg, None, query_seed=cfg.seed, sample=False)
         near = batch["sdf"].abs() < 0.02
-        sign_ok = ((out.sdf > 0) == (batch["sdf"] > 0))[near].float().mean()
+        sign_ok = ((pred > 0) == (batch["sdf"] > 0))[near].float().mean()
         res[f"{name}_sdf_l1"] = float(l1)
         res[f"{name}_sign_acc_near"] = float(sign_ok)
     model.train()
@@ -232,11 +229,12 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start, history, elapsed = state["step"], state["history"], state["seconds"]
-    train_data = VAETrainingData(PairDataset(data_root, "train"), progress=progress)
+    train_set = PairDataset(data_root, "train")
+    train_data = VAETrainingData(train_set, progress=progress)
     held_data = VAETrainingData(PairDataset(data_root, "heldout"), progress=progress)
     data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
-                 "manifest_seed": PairDataset(data_root).manifest["seed"],
-                 "config_digest": PairDataset(data_root).manifest["config_digest"]}
+                 "manifest_seed": train_set.manifest["seed"],
+                 "config_digest": train_set.manifest["config_digest"]}
     autocast = torch.autocast("cpu" if str(device).startswith("cpu") else "cuda",
                               dtype=torch.bfloat16, enabled=cfg.bf16)
 
@@ -263,7 +261,7 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
                                  cfg.near_fraction, cfg.fine_fraction)
         batch = {k: v.to(device) for k, v in batch.items()}
         with autocast:
-            loss, l1, kl = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
+            loss, l1, kl, _ = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)

@@ -193,6 +193,6 @@ def degradation_params(name: str) -> dict:
     import inspect
 
     if name == "sparse_view":
-        return {k: v for k, v in asdict(SparseViewParams()).items()}
+        return asdict(SparseViewParams())
     sig = inspect.signature(DEGRADATIONS[name])
     return {k: p.default for k, p in sig.parameters.items() if k not in ("fine", "sdf", "seed")}

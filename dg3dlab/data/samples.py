@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from .._atomic import atomic_write_text
+from .._provenance import git_commit
 from ..config import pair_preset
 from ..errors import DataError
 from ..geometry.io import save_mesh
@@ -62,14 +62,6 @@ def list_samples(root: str | os.PathLike | None = None) -> list[SampleFiles]:
     return out
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
-    except Exception:
-        return "unknown"
-
-
 def export_samples(out_dir: str | os.PathLike, seed: int = 2025, preset: str = "classroom",
                    families: tuple[str, ...] = FAMILIES) -> Path:
     """Make one pair per family with ``seed`` and write its meshes, prompt and a README table."""
@@ -88,7 +80,7 @@ def export_samples(out_dir: str | os.PathLike, seed: int = 2025, preset: str = "
                      "coarse_faces": len(pair.coarse_mesh.faces), "chamfer_l1": m.chamfer_l1,
                      "fscore": m.fscore, "iou": m.iou, "params": pair.params})
     seconds = time.perf_counter() - t0
-    manifest = {"command": f"dg3dlab samples --out {out_dir} --seed {seed}", "commit": _git_commit(),
+    manifest = {"command": f"dg3dlab samples --out {out_dir} --seed {seed}", "commit": git_commit(),
                 "families": list(families),
                 "seed": seed, "preset": preset, "degradation": config.degradation,
                 "seconds": round(seconds, 1), "samples": rows}

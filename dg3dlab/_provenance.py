@@ -1,0 +1,22 @@
+"""Where a result came from: the git commit and the machine, for manifests."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+
+def git_commit() -> str:
+    """Short hash of the checkout this package runs from, or 'unknown' outside git."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True, cwd=Path(__file__).parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def machine() -> str:
+    """E.g. 'x86_64 2 cores, Linux'."""
+    return f"{platform.machine()} {os.cpu_count()} cores, {platform.system()}"
