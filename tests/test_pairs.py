@@ -110,3 +110,21 @@ def test_parallel_generation_equals_serial(tmp_path):
 def test_missing_dataset_is_a_clear_error(tmp_path):
     with pytest.raises(DataError, match="dg3dlab pairs"):
         PairDataset(tmp_path / "none")
+
+
+def test_only_split_makes_just_that_split_and_notices_a_complete_folder(tmp_path):
+    out = tmp_path / "ds"
+    seed, n = 0, 12
+    held = [i for i in range(n) if pair_split(seed, i, SMOKE.heldout_fraction) == "heldout"]
+    assert held and len(held) < n
+    r = generate_pairs(out, n, seed=seed, config=SMOKE, progress=False, only_split="heldout")
+    assert r.generated == len(held)
+    assert sorted(p.name for p in (out / "pairs").iterdir()) == [f"pair_{i:05d}.npz" for i in held]
+    assert len(PairDataset(out)) == len(held) and len(PairDataset(out, "heldout")) == len(held)
+    with pytest.raises(DataError, match="only the 'heldout'"):
+        PairDataset(out, "train")
+    generate_pairs(out, n, seed=seed, config=SMOKE, progress=False)           # the rest
+    again = generate_pairs(out, n, seed=seed, config=SMOKE, progress=False, only_split="heldout")
+    assert again.generated == 0
+    assert json.loads((out / "manifest.json").read_text())["only_split"] is None
+    assert len(PairDataset(out, "train")) == n - len(held)

@@ -247,8 +247,8 @@ def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
     """
     out_dir = Path(out_dir)
     (out_dir / "pairs").mkdir(parents=True, exist_ok=True)
-    wanted = [i for i in range(n)
-              if only_split is None or pair_split(seed, i, config.heldout_fraction) == only_split]
+    splits = {i: pair_split(seed, i, config.heldout_fraction) for i in range(n)}
+    wanted = [i for i in range(n) if only_split is None or splits[i] == only_split]
     todo = [i for i in wanted if not _is_complete(pair_path(out_dir, i), config)]
     t0 = time.perf_counter()
     bar = None
@@ -271,16 +271,18 @@ def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
     if bar is not None:
         bar.close()
     seconds = time.perf_counter() - t0
-    splits = {i: pair_split(seed, i, config.heldout_fraction) for i in range(n)}
     report = PairsReport(str(out_dir), n, len(todo), len(wanted) - len(todo), seconds,
                          [i for i in range(n) if splits[i] == "train"],
                          [i for i in range(n) if splits[i] == "heldout"])
     manifest_path = out_dir / "manifest.json"
-    if only_split is not None and manifest_path.exists():
-        previous = json.loads(manifest_path.read_text())
-        if previous.get("config_digest") == config.digest() and previous.get("n") == n:
-            only_split = previous.get("only_split") if previous.get("only_split") == only_split else None
-    manifest = {"n": n, "seed": seed, "only_split": only_split, "config": asdict(config), "config_digest": config.digest(),
+    if only_split is not None:
+        # The folder may hold the other split too (from an earlier full run): derive it from
+        # the files themselves rather than from whatever manifest was there before.
+        others = (i for i in range(n) if splits[i] != only_split)
+        if all(_is_complete(pair_path(out_dir, i), config) for i in others):
+            only_split = None
+    manifest = {"n": n, "seed": seed, "only_split": only_split, "config": asdict(config),
+                "config_digest": config.digest(),
                 "format": PAIR_FORMAT_VERSION, "families": list(FAMILIES),
                 "split": {"train": report.train, "heldout": report.heldout}}
     atomic_write_text(manifest_path, json.dumps(manifest, indent=1))
