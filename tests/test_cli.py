@@ -66,3 +66,31 @@ def test_pairs_command_makes_and_reuses(tmp_path, capsys):
     assert main(args) == 0
     assert "0 made, 2 reused" in capsys.readouterr().out
     assert json.loads((out / "manifest.json").read_text())["seed"] == 4
+
+
+def test_info_reports_backends(capsys):
+    assert main(["info"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["mesh_distance"].startswith("libigl") and isinstance(info["egl"], bool)
+    assert info["torch"].startswith("2.13")
+
+
+def test_curation_table_writes_json_and_markdown(tmp_path):
+    from dg3dlab.data.report import degradation_table, write_table
+
+    rows = degradation_table(per_family=1, preset="smoke", degradations=("sparse_view", "taubin"),
+                             families=("gear",), n_points=5000, progress=False)
+    assert [(r.degradation, r.family) for r in rows] == [
+        ("sparse_view", "gear"), ("taubin", "gear"), ("sparse_view", "mean"), ("taubin", "mean")]
+    assert rows[0].fscore < rows[1].fscore      # the reconstruction imitation is the harsher one
+    paths = write_table(rows, tmp_path)
+    assert json.loads(open(paths["json"]).read())[0]["family"] == "gear"
+    assert "| sparse_view | **mean** |" in open(paths["md"]).read()
+
+
+def test_system_deps_script_is_a_no_op_when_nothing_is_missing():
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "system_deps.sh"
+    r = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.autoencoding import decode_token_subset, encode_surface, reconstruct
+from dg3dlab.autoencoding import decode_token_subset, encode_surface
 from dg3dlab.checkpoint import load_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.config import pair_preset
