@@ -38,15 +38,20 @@ def encode_surface(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
     return model.encode(p, nrm, query_points=qp, sample=False, query_seed=seed)
 
 
-def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64) -> trimesh.Trimesh:
-    """Latent (1, M, C) → marching-cubes mesh of its SDF on a ``resolution``³ grid."""
-    return sdf_to_mesh(model.sdf_function(z), resolution)
+def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64,
+                anchors: torch.Tensor | None = None) -> trimesh.Trimesh:
+    """Latent (1, M, C) → marching-cubes mesh of its SDF on a ``resolution``³ grid.
+
+    ``anchors`` (1, M, 3), the tokens' query points, are required by a local decoder.
+    """
+    return sdf_to_mesh(model.sdf_function(z, anchors), resolution)
 
 
 def reconstruct(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
                 resolution: int = 64, seed: int = 0) -> trimesh.Trimesh:
     """Encode then decode one surface: the VAE's reconstruction as a mesh."""
-    return decode_mesh(model, encode_surface(model, points, normals, seed=seed).z, resolution)
+    enc = encode_surface(model, points, normals, seed=seed)
+    return decode_mesh(model, enc.z, resolution, enc.query_points)
 
 
 def decode_token_subset(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
@@ -66,6 +71,6 @@ def decode_token_subset(model: VecSetVAE, points: np.ndarray, normals: np.ndarra
         return None, kept
     enc = encode_surface(model, points, normals, query_points=kept, seed=seed)
     try:
-        return decode_mesh(model, enc.z, resolution), kept
+        return decode_mesh(model, enc.z, resolution, enc.query_points), kept
     except ValueError:  # EmptySurfaceError: the field never crosses zero
         return None, kept

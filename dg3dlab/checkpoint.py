@@ -73,3 +73,8 @@ def load_state_strict(model: torch.nn.Module, state: dict[str, torch.Tensor], pa
     except RuntimeError as exc:
         first = str(exc).splitlines()[0]
         raise CheckpointError(f"{path}: weights do not fit this model configuration ({first})") from None
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """sha256 of a model's weights (the checksum stored in its checkpoints): identifies a model."""
+    return _digest(model.state_dict())

@@ -31,6 +31,8 @@ class VAETrainConfig:
     fine_fraction: share of fine shapes in a batch (coarse ones are smooth: the easy half)
     near_fraction: share of SDF queries drawn from the near-surface samples
     truncation:    SDF targets are clamped to ±truncation (a truncated-SDF regression)
+    anchor_jitter: σ (world units) of Gaussian noise on the anchors a *local* decoder reads,
+                   so it still decodes well from matched coarse query points (≈ 0.01 away)
     """
 
     steps: int = 12000
@@ -46,6 +48,7 @@ class VAETrainConfig:
     truncation: float = 0.05
     kl_weight: float = 1e-4
     fine_fraction: float = 0.75
+    anchor_jitter: float = 0.0
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 16
@@ -60,7 +63,7 @@ VAE_TRAIN_PRESETS: dict[str, VAETrainConfig] = {
                             checkpoint_every=20, eval_shapes=2, n_pairs=8, data_preset="smoke",
                             bf16=False),
     "lecture": VAETrainConfig(steps=1800, n_pairs=400),
-    "classroom": VAETrainConfig(),
+    "classroom": VAETrainConfig(steps=8000, anchor_jitter=0.01),
     "paper": VAETrainConfig(steps=200_000, batch_size=64, n_sdf_queries=16384, n_pairs=100_000,
                             data_preset="paper", eval_every=2000, checkpoint_every=2000),
 }
@@ -126,8 +129,12 @@ def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConf
     """(total, sdf_l1, kl, predicted sdf (B, Q)): L1 to the SDF truncated at ±truncation + kl_weight · KL."""
     enc_points, normals = batch["points"], batch["normals"]
     query_points = model.select_query_points(enc_points, seed=query_seed)       # (B, M, 3)
+    anchors = None
+    if cfg.anchor_jitter and model.local and generator is not None:
+        noise = torch.randn(query_points.shape, generator=generator, device=query_points.device)
+        anchors = query_points + cfg.anchor_jitter * noise                      # (B, M, 3)
     out = model(enc_points, normals, batch["queries"], query_points=query_points,
-                sample=sample, generator=generator)
+                sample=sample, generator=generator, decode_anchors=anchors)
     t = cfg.truncation
     # Clamp only the target: clamping the prediction too would zero the gradient wherever the
     # (untrained) network answers beyond ±t — it then never starts learning.

@@ -72,3 +72,28 @@ def awkward_valid_meshes(tmp_path_factory) -> dict[str, Path]:
         "single_triangle": _write(d / "tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
     }
     return files
+
+
+@pytest.fixture(scope="session")
+def smoke_pairs(tmp_path_factory) -> Path:
+    """Six smoke-preset pairs (4 train / 2 held-out or so), made once per test session."""
+    from dg3dlab.config import pair_preset
+    from dg3dlab.data.pairs import generate_pairs
+
+    root = tmp_path_factory.mktemp("smoke_pairs")
+    generate_pairs(root, 6, seed=0, config=pair_preset("smoke"), progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def smoke_vae(smoke_pairs, tmp_path_factory):
+    """(model, checkpoint path) of a smoke VAE trained 12 steps on ``smoke_pairs``."""
+    from dataclasses import replace
+
+    from dg3dlab.train import build_vae_from_checkpoint, train_vae, vae_presets
+
+    model_cfg, train_cfg = vae_presets("smoke")
+    train_cfg = replace(train_cfg, steps=12, eval_every=6, checkpoint_every=6)
+    out = tmp_path_factory.mktemp("smoke_vae") / "vae.pt"
+    train_vae(out, model_cfg, train_cfg, smoke_pairs, progress=False)
+    return build_vae_from_checkpoint(out)[0], out

@@ -7,8 +7,7 @@ import torch
 from dg3dlab.autoencoding import decode_token_subset, encode_surface
 from dg3dlab.checkpoint import load_checkpoint
 from dg3dlab.cli import main
-from dg3dlab.config import pair_preset
-from dg3dlab.data.pairs import PairDataset, generate_pairs
+from dg3dlab.data.pairs import PairDataset
 from dg3dlab.errors import CheckpointError
 from dg3dlab.train import build_vae_from_checkpoint, lr_factor, state_path, train_vae, vae_presets
 
@@ -17,10 +16,8 @@ TRAIN = replace(TRAIN, steps=12, eval_every=6, checkpoint_every=6)
 
 
 @pytest.fixture(scope="module")
-def pairs(tmp_path_factory):
-    root = tmp_path_factory.mktemp("pairs")
-    generate_pairs(root, 6, seed=0, config=pair_preset("smoke"), progress=False)
-    return root
+def pairs(smoke_pairs):
+    return smoke_pairs
 
 
 @pytest.fixture(scope="module")

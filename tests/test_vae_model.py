@@ -222,3 +222,40 @@ def test_smoke_vae_overfits_a_sphere():
     iou = (pred_inside & true_inside).sum() / (pred_inside | true_inside).sum()
     print(f"sphere overfit: {steps} steps in {elapsed:.1f} s, final L1 {loss.item():.4f}, IoU {iou:.3f}")
     assert iou >= 0.95
+
+
+def test_local_decoder_reads_only_the_k_nearest_tokens():
+    """A token outside a query's k nearest anchors cannot change that query's output."""
+    from dg3dlab.models.attention import LocalCrossAttentionBlock
+
+    torch.manual_seed(0)
+    block = LocalCrossAttentionBlock(width=16, heads=2, neighbours=4).eval()
+    anchors = torch.rand(1, 20, 3) - 0.5
+    tokens = torch.randn(1, 20, 16)
+    q = torch.rand(1, 5, 3) - 0.5
+    x = torch.randn(1, 5, 16)
+    near = block.neighbour_mask(q, anchors)[0, 0]                     # (5, 20)
+    assert near.sum(-1).tolist() == [4] * 5
+    d = torch.cdist(q, anchors)[0]
+    assert torch.equal(near, d <= d.sort(-1).values[:, 3:4])          # exactly the 4 nearest
+    far = int((~near[0]).nonzero()[0])
+    changed = tokens.clone()
+    changed[0, far] += 10.0
+    with torch.no_grad():
+        a, b = block(x, q, tokens, anchors), block(x, q, changed, anchors)
+    torch.testing.assert_close(a[0, 0], b[0, 0])
+
+
+def test_local_vae_needs_anchors_and_uses_them(batch):
+    model = build_vae("smoke", decoder_attention="local", decoder_neighbours=4).eval()
+    points, normals, queries = batch[:3]
+    with torch.no_grad():
+        enc = model.encode(points[:1], normals[:1], sample=False, query_seed=0)
+        with pytest.raises(ValueError, match="anchors"):
+            model.sdf_function(enc.z)
+        sdf = model.sdf_function(enc.z, enc.query_points)(queries[0].numpy())
+        ref = model(points[:1], normals[:1], queries[:1], query_points=enc.query_points,
+                    sample=False).sdf[0]
+    np.testing.assert_allclose(sdf, ref.numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="decoder_attention"):
+        build_vae("smoke", decoder_attention="sparse")

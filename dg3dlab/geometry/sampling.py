@@ -117,3 +117,20 @@ def two_stage_downsample(points: np.ndarray, m: int, oversample: int = 4,
     subset = rng.choice(n, size=k, replace=False) if k < n else rng.permutation(n)
     fps = farthest_point_sampling(points[subset], m, start_index=0)
     return subset[fps]
+
+
+def morton_order(points: np.ndarray, bits: int = 10,
+                 bounds: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Permutation (N,) sorting points along a Z-order (Morton) curve of 2^bits cells per axis.
+
+    The cells span ``bounds`` = (lo, hi) (default: the points' own bounding box); give two
+    clouds the same bounds to sort them on the same curve.
+    """
+    lo, hi = (points.min(0), points.max(0)) if bounds is None else map(np.asarray, bounds)
+    unit = np.clip((points - lo) / np.maximum(hi - lo, 1e-12), 0.0, 1.0)
+    cells = (unit * (2 ** bits - 1)).astype(np.uint64)
+    code = np.zeros(len(points), dtype=np.uint64)
+    for b in range(bits):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + axis)
+    return np.argsort(code, kind="stable")

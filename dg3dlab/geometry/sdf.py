@@ -28,19 +28,10 @@ from typing import Callable
 import numpy as np
 import trimesh
 
+from .sampling import morton_order
+
 SDFFunction = Callable[[np.ndarray], np.ndarray]
 """Anything mapping (N, 3) points to (N,) signed distances."""
-
-
-def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
-    """Permutation (N,) sorting points along a Z-order (Morton) curve of 2^bits cells per axis."""
-    lo, hi = points.min(0), points.max(0)
-    cells = ((points - lo) / np.maximum(hi - lo, 1e-12) * (2 ** bits - 1)).astype(np.uint64)
-    code = np.zeros(len(points), dtype=np.uint64)
-    for b in range(bits):
-        for axis in range(3):
-            code |= ((cells[:, axis] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + axis)
-    return np.argsort(code, kind="stable")
 
 
 class MeshSDF:

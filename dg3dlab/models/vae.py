@@ -29,7 +29,8 @@ import torch
 from torch import nn
 
 from dg3dlab.geometry.sampling import two_stage_downsample
-from dg3dlab.models.attention import CrossAttentionBlock, SelfAttentionBlock
+from dg3dlab.models.attention import (CrossAttentionBlock, LocalCrossAttentionBlock,
+                                      SelfAttentionBlock, knn_mask)
 from dg3dlab.models.embedding import FourierEmbedding
 
 LOGVAR_RANGE = (-30.0, 20.0)
@@ -49,6 +50,14 @@ class VAEConfig:
     use_normals: bool = True    # xyz + normals as input features (as TripoSG)
     oversample: int = 4         # random subset of oversample·M before FPS picks the query points
     decoder_mlp: bool = True    # an extra MLP head after the final cross-attention (helped in measurements)
+    # "global": every SDF query attends to all M tokens (paper / TripoSG). "local": only to the
+    # k nearest tokens by anchor X0, with the offset encoded (a classroom-scale choice: see
+    # VecSetVAE's docstring and the VAE issue's measurements).
+    decoder_attention: str = "global"
+    decoder_neighbours: int = 16
+    # 0: every query point X0[i] attends to all N surface points (paper). k > 0: only to its k
+    # nearest surface points, so token i can only describe the surface around X0[i].
+    encoder_neighbours: int = 0
 
 
 VAE_PRESETS: dict[str, VAEConfig] = {
@@ -57,8 +66,9 @@ VAE_PRESETS: dict[str, VAEConfig] = {
                        decoder_self_layers=1),
     # Trains in ≤ 15 min on a laptop CPU.
     "lecture": VAEConfig(n_tokens=128, width=96, decoder_self_layers=2),
-    # The defaults.
-    "classroom": VAEConfig(),
+    # The defaults, with the local decoder (measured: reaches the global decoder's held-out
+    # SDF error in ~40 % of the steps; see the VAE checkpoint README).
+    "classroom": VAEConfig(decoder_attention="local", decoder_neighbours=16),
     # Paper / TripoSG scale (not trainable on a CPU; for reading parameter counts).
     "paper": VAEConfig(n_points=20480, n_tokens=2048, latent_channels=64, width=768, heads=12,
                        encoder_self_layers=8, decoder_self_layers=16),
@@ -112,7 +122,13 @@ class VecSetVAE(nn.Module):
 
         # Query: embedded positions → cross-attention to the tokens → head → SDF.
         self.query_proj = nn.Linear(self.embed.out_dim, w)
-        self.query_cross = CrossAttentionBlock(w, config.heads)
+        if config.decoder_attention == "global":
+            self.query_cross = CrossAttentionBlock(w, config.heads)
+        elif config.decoder_attention == "local":
+            self.query_cross = LocalCrossAttentionBlock(w, config.heads, config.decoder_neighbours)
+        else:
+            raise ValueError(f"decoder_attention must be 'global' or 'local', "
+                             f"got {config.decoder_attention!r}")
         head: list[nn.Module] = [nn.LayerNorm(w)]
         if config.decoder_mlp:
             head += [nn.Linear(w, w), nn.GELU()]
@@ -156,7 +172,9 @@ class VecSetVAE(nn.Module):
             features = torch.cat([features, normals], dim=-1)                   # (B, N, E+3)
         context = self.encoder_point_proj(features)                             # (B, N, W)
         x = self.encoder_query_proj(self.embed(query_points))                   # (B, M, W)
-        x = self.encoder_cross(x, context)                                      # (B, M, W)
+        mask = (knn_mask(query_points, points, self.config.encoder_neighbours)
+                if self.config.encoder_neighbours else None)                    # (B, 1, M, N)
+        x = self.encoder_cross(x, context, mask)                                # (B, M, W)
         for block in self.encoder_self:
             x = block(x)                                                        # (B, M, W)
         moments = self.to_moments(self.encoder_norm(x))                         # (B, M, 2C)
@@ -179,25 +197,47 @@ class VecSetVAE(nn.Module):
         return x                                                                # (B, M, W)
 
     # --- 4. query --------------------------------------------------------------------------
-    def query(self, tokens: torch.Tensor, query_xyz: torch.Tensor) -> torch.Tensor:
-        """Decoded tokens (B, M, W) and positions (B, Q, 3) → SDF (B, Q)."""
+    def query(self, tokens: torch.Tensor, query_xyz: torch.Tensor,
+              anchors: torch.Tensor | None = None) -> torch.Tensor:
+        """Decoded tokens (B, M, W) and positions (B, Q, 3) → SDF (B, Q).
+
+        ``anchors`` (B, M, 3), the tokens' query points X0, are needed by a local decoder
+        (``decoder_attention="local"``) and ignored by a global one.
+        """
         q = self.query_proj(self.embed(query_xyz))                              # (B, Q, W)
-        q = self.query_cross(q, tokens)                                         # (B, Q, W)
+        if self.local:
+            if anchors is None:
+                raise ValueError("this VAE decodes locally: pass the tokens' anchors (query_points)")
+            q = self.query_cross(q, query_xyz, tokens, anchors)                 # (B, Q, W)
+        else:
+            q = self.query_cross(q, tokens)                                     # (B, Q, W)
         return self.sdf_head(q).squeeze(-1)                                     # (B, Q)
+
+    @property
+    def local(self) -> bool:
+        return self.config.decoder_attention == "local"
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None,
                 sdf_queries: torch.Tensor, query_points: torch.Tensor | None = None,
-                sample: bool = True, generator: torch.Generator | None = None) -> VAEOutput:
-        """Encode the surface, decode, and predict the SDF at ``sdf_queries`` (B, Q, 3)."""
+                sample: bool = True, generator: torch.Generator | None = None,
+                decode_anchors: torch.Tensor | None = None) -> VAEOutput:
+        """Encode the surface, decode, and predict the SDF at ``sdf_queries`` (B, Q, 3).
+
+        ``decode_anchors`` (B, M, 3) replace the query points as the local decoder's anchors
+        (training with jittered anchors makes decoding robust to matched, not identical, ones).
+        """
         encoded = self.encode(points, normals, query_points, sample, generator)
+        anchors = encoded.query_points if decode_anchors is None else decode_anchors
         tokens = self.decode(encoded.z)                                         # (B, M, W)
-        sdf = self.query(tokens, sdf_queries)                                   # (B, Q)
+        sdf = self.query(tokens, sdf_queries, anchors)                          # (B, Q)
         return VAEOutput(sdf=sdf, encoded=encoded)
 
     # --- for grids and marching cubes ------------------------------------------------------
-    def sdf_function(self, z: torch.Tensor, chunk: int = DEFAULT_QUERY_CHUNK, bf16: bool = False
+    def sdf_function(self, z: torch.Tensor, anchors: torch.Tensor | None = None,
+                     chunk: int = DEFAULT_QUERY_CHUNK, bf16: bool = False
                      ) -> Callable[[np.ndarray], np.ndarray]:
-        """A numpy SDF (P, 3) → (P,) float32 for ONE latent z (1, M, C).
+        """A numpy SDF (P, 3) → (P,) float32 for ONE latent z (1, M, C) (a local decoder
+        also needs the tokens' ``anchors`` (1, M, 3)).
 
         Decodes once; each call queries in chunks of ``chunk`` points under ``no_grad``, on
         the model's device and dtype. Pass it to ``dg3dlab.geometry.grid.sdf_to_mesh``.
@@ -214,6 +254,10 @@ class VecSetVAE(nn.Module):
         param = next(self.parameters())
         with torch.no_grad():
             tokens = self.decode(z.to(param.device, param.dtype))               # (1, M, W)
+        if anchors is not None:
+            anchors = anchors.to(param.device, param.dtype)                     # (1, M, 3)
+        elif self.local:
+            raise ValueError("this VAE decodes locally: pass the tokens' anchors (query_points)")
 
         def sdf(xyz: np.ndarray) -> np.ndarray:
             pts = torch.as_tensor(np.asarray(xyz, dtype=np.float32).reshape(-1, 3))
@@ -222,7 +266,7 @@ class VecSetVAE(nn.Module):
             with torch.no_grad(), torch.autocast(param.device.type, dtype=torch.bfloat16,
                                                  enabled=bf16):
                 for s in range(0, len(pts), chunk):
-                    out.append(self.query(tokens, pts[None, s:s + chunk])[0])   # (chunk,)
+                    out.append(self.query(tokens, pts[None, s:s + chunk], anchors)[0])  # (chunk,)
             if not out:
                 return np.zeros(0, dtype=np.float32)
             return torch.cat(out).float().cpu().numpy()                         # (P,)

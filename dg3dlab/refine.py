@@ -1,0 +1,189 @@
+"""The user's pipeline: a coarse mesh (+ an image) → a refined mesh, in the input's own frame.
+
+load + validate → normalise to the unit box → sample the surface → encode with FPS query points
+(the coarse latent z0) → integrate the flow from z0 → decode (anchors: the coarse query points)
+→ marching cubes → undo the normalisation. Also the held-out evaluation of a refiner.
+
+Without an image, a refiner trained with image prompts gets one rendered from the *input mesh
+itself* with the training camera (front view, grey shading): the prompt then carries only what
+the coarse shape shows. Pass ``image=`` to use a real prompt.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import trimesh
+
+from .autoencoding import decode_mesh, encode_surface
+from .data.pairs import PairDataset, front_image
+from .flow import Trajectory
+from .geometry.grid import EmptySurfaceError
+from .geometry.io import normalize_mesh
+from .geometry.sampling import sample_surface
+from .geometry.sdf import MeshSDF
+from .metrics import DEFAULT_METRIC_POINTS, compare_meshes
+from .models.vae import VecSetVAE
+from .refiner import Refiner, sample_latents
+
+KEYS = ("iou", "chamfer_l1", "fscore", "normal_consistency")
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """Inference knobs. steps: Euler/Heun steps; guidance: CFG scale (1 = conditional only);
+    noise_level: integer DDPM level added to z0 first (0 = off; the paper's option is 100)."""
+
+    steps: int = 10
+    guidance: float = 1.0
+    noise_level: int = 0
+    sampler: str = "euler"
+    resolution: int = 64
+    n_points: int = 20_000
+    seed: int = 0
+
+
+@dataclass
+class RefineResult:
+    refined: trimesh.Trimesh          # in the input's frame and scale
+    refined_unit: trimesh.Trimesh     # in the unit box
+    input_unit: trimesh.Trimesh       # the normalised input
+    trajectory: Trajectory            # scaled latents (K+1, 1, M, C)
+    query_points: np.ndarray          # (M, 3) the tokens' anchors (unit box)
+    image: np.ndarray | None          # the prompt used (H, W, 3) uint8
+    image_source: str                 # "given", "rendered from the input" or "none"
+    seconds: dict = field(default_factory=dict)
+
+
+def prompt_image(refiner: Refiner, mesh_unit: trimesh.Trimesh, image: np.ndarray | None
+                 ) -> tuple[np.ndarray | None, str]:
+    if not refiner.uses_image:
+        return None, "none"
+    if image is not None:
+        img = np.asarray(image)
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, axis=-1)
+        return img[..., :3].astype(np.uint8), "given"
+    return front_image(mesh_unit, 128), "rendered from the input"
+
+
+@torch.no_grad()
+def refine_latent(refiner: Refiner, vae: VecSetVAE, points: np.ndarray, normals: np.ndarray,
+                  image: np.ndarray | None, settings: RefineSettings = RefineSettings(),
+                  progress: bool = False) -> tuple[Trajectory, torch.Tensor]:
+    """Unit-box surface samples (N, 3) + normals → (trajectory of scaled latents, anchors (1, M, 3))."""
+    dev = next(vae.parameters()).device
+    enc = encode_surface(vae, points, normals, seed=settings.seed)
+    scale = refiner.latent_scale
+    images = None if image is None else torch.from_numpy(np.ascontiguousarray(image))[None].to(dev)
+    traj = sample_latents(refiner, enc.z * scale, images, settings.steps, settings.guidance,
+                          settings.noise_level, settings.sampler, seed=settings.seed,
+                          progress=progress)
+    return traj, enc.query_points
+
+
+def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
+                image: np.ndarray | None = None, settings: RefineSettings = RefineSettings(),
+                progress: bool = False) -> RefineResult:
+    """Refine a (validated) mesh in any frame; the result comes back in the same frame."""
+    seconds = {}
+    t0 = time.perf_counter()
+    unit, norm = normalize_mesh(mesh)
+    surface = sample_surface(unit, settings.n_points, seed=settings.seed)
+    img, source = prompt_image(refiner, unit, image)
+    seconds["prepare"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    traj, anchors = refine_latent(refiner, vae, surface.points, surface.normals, img, settings,
+                                  progress)
+    seconds["flow"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    z = traj.final / refiner.latent_scale
+    refined_unit = decode_mesh(vae, z, settings.resolution, anchors)
+    seconds["decode"] = time.perf_counter() - t0
+    return RefineResult(norm.inverse_mesh(refined_unit), refined_unit, unit, traj,
+                        anchors[0].cpu().numpy(), img, source, seconds)
+
+
+# ------------------------------------------------------------------ held-out evaluation
+
+@dataclass
+class FlowEvalReport:
+    n_shapes: int
+    refined: dict
+    coarse: dict
+    vae_coarse: dict
+    per_family: dict = field(default_factory=dict)
+    failures: int = 0
+    settings: dict = field(default_factory=dict)
+
+    def as_json(self) -> dict:
+        return {"n_shapes": self.n_shapes, "refined": self.refined, "coarse": self.coarse,
+                "vae_coarse": self.vae_coarse, "per_family": self.per_family,
+                "failures": self.failures, "settings": self.settings}
+
+    def table(self) -> str:
+        lines = [f"{self.n_shapes} held-out shapes" + (f" ({self.failures} empty decodes)" if self.failures else ""),
+                 f"{'':>12s} " + " ".join(f"{k:>18s}" for k in KEYS)]
+        for name in ("refined", "coarse", "vae_coarse"):
+            row = getattr(self, name)
+            lines.append(f"{name:>12s} " + " ".join(f"{row[k]:18.4f}" for k in KEYS))
+        ratio = self.refined["chamfer_l1"] / max(self.coarse["chamfer_l1"], 1e-12)
+        lines.append(f"CD(refined) / CD(coarse) = {ratio:.3f}")
+        return "\n".join(lines)
+
+
+_WORST = {"iou": 0.0, "chamfer_l1": 0.5, "fscore": 0.0, "normal_consistency": 0.0}
+
+
+def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "heldout",
+                  settings: RefineSettings = RefineSettings(), max_shapes: int | None = None,
+                  n_points: int = DEFAULT_METRIC_POINTS, progress: bool = True) -> FlowEvalReport:
+    """Refined vs fine, coarse vs fine and VAE(coarse) vs fine on the pairs of ``split``.
+
+    Each coarse shape goes through exactly the user's path (:func:`refine_latent` on its stored
+    surface samples, with the pair's prompt image): FPS query points on the coarse cloud, no
+    knowledge of the fine shape.
+    """
+    dataset = PairDataset(data_root, split)
+    n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
+    items = range(n)
+    if progress:
+        from tqdm.auto import tqdm
+        items = tqdm(items, desc="eval-flow", unit="shape")
+    rows: dict[str, list] = {"refined": [], "coarse": [], "vae_coarse": []}
+    families, failures = [], 0
+    for i in items:
+        pair = dataset[i]
+        inside = MeshSDF(pair.fine_mesh).inside
+        image = pair.image if refiner.uses_image else None
+        s = RefineSettings(**{**settings.__dict__, "seed": pair.index})
+        traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, s)
+        meshes = {}
+        for name, z in (("refined", traj.final), ("vae_coarse", traj.states[0])):
+            try:
+                meshes[name] = decode_mesh(vae, z / refiner.latent_scale, s.resolution, anchors)
+            except EmptySurfaceError:
+                meshes[name] = None
+                failures += 1
+        meshes["coarse"] = pair.coarse_mesh
+        for name, m in meshes.items():
+            if m is None:
+                rows[name].append(dict(_WORST))
+                continue
+            r = compare_meshes(m, pair.fine_mesh, n_points=n_points, seed=i, gt_inside=inside)
+            rows[name].append({k: getattr(r, k) for k in KEYS})
+        families.append(pair.family)
+
+    def mean(rs, mask):
+        sel = [r for r, keep in zip(rs, mask) if keep]
+        return {k: float(np.mean([r[k] for r in sel])) for k in KEYS}
+
+    every = [True] * n
+    summary = {name: mean(rs, every) for name, rs in rows.items()}
+    per_family = {fam: {name: mean(rs, [f == fam for f in families]) for name, rs in rows.items()}
+                  for fam in sorted(set(families))}
+    return FlowEvalReport(n, summary["refined"], summary["coarse"], summary["vae_coarse"],
+                          per_family, failures, dict(settings.__dict__))

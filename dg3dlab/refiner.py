@@ -1,0 +1,326 @@
+"""The refiner: the velocity network (DiT + image encoder) and its training on latent pairs.
+
+Variants are the paper's ablations (Table 2), each a flag of :class:`FlowTrainConfig`:
+
+==============  ===================================================================================
+``full``        token matching ``nn``, image prompt, noise augmentation, data-dependent path
+``no-tm``       independent FPS on each cloud (strategy ``fps``)
+``no-image``    no image condition
+``no-noise-aug``  z0 used as is
+``cross-attn``  noise → fine path; the coarse tokens are given through cross-attention
+``sort``        Morton-sorted query sets matched by index
+``ot``          optimal-assignment matching (Hungarian)
+==============  ===================================================================================
+
+Latents are scaled by one number (1 / std of the training z1) so the flow sees unit-scale
+tokens; the scale is stored in the checkpoint. The VAE is not stored: the checkpoint records
+its weights' sha256 and refuses a different VAE.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ._atomic import atomic_write_text
+from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint, weights_digest
+from .errors import CheckpointError
+from .flow import NoiseSchedule, flow_matching_loss, guided, interpolate
+from .latents import LatentPairs, encode_pairs
+from .models.dit import DIT_PRESETS, DiT, DiTConfig
+from .models.image_encoder import PatchImageEncoder
+from .models.vae import VecSetVAE
+from .train import TrainResult, lr_factor, state_path
+
+
+@dataclass(frozen=True)
+class FlowTrainConfig:
+    """Optimisation and method switches of the flow.
+
+    strategy:      token matching used to build (z0, z1) (see :mod:`dg3dlab.matching`)
+    path:          "data" (coarse → fine, DetailGen3D) or "noise" (noise → fine, coarse by cross-attention)
+    image:         condition on the front-view prompt image
+    noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it)
+    cond_dropout:  probability of replacing the image tokens by zeros (for guidance)
+    """
+
+    steps: int = 4000
+    batch_size: int = 16
+    lr: float = 5e-4
+    warmup: int = 200
+    min_lr_ratio: float = 0.1
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    bf16: bool = True
+    strategy: str = "nn"
+    path: str = "data"
+    image: bool = True
+    image_size: int = 64
+    noise_aug_max: int = 400
+    cond_dropout: float = 0.1
+    eval_every: int = 250
+    checkpoint_every: int = 250
+    eval_shapes: int = 32
+    eval_sampler_steps: int = 10
+    seed: int = 0
+    match_seed: int = 0
+
+
+FLOW_TRAIN_PRESETS: dict[str, FlowTrainConfig] = {
+    "smoke": FlowTrainConfig(steps=30, batch_size=4, warmup=5, eval_every=15, checkpoint_every=15,
+                             eval_shapes=2, eval_sampler_steps=2, bf16=False, image_size=32),
+    "classroom": FlowTrainConfig(),
+    "paper": FlowTrainConfig(steps=200_000, batch_size=256, lr=1e-4, eval_every=5000,
+                             checkpoint_every=5000),
+}
+
+VARIANTS: dict[str, dict] = {
+    "full": {},
+    "no-tm": {"strategy": "fps"},
+    "no-image": {"image": False},
+    "no-noise-aug": {"noise_aug_max": 0},
+    "cross-attn": {"path": "noise"},
+    "sort": {"strategy": "sort"},
+    "ot": {"strategy": "ot"},
+}
+
+
+def variant_config(base: FlowTrainConfig, variant: str) -> FlowTrainConfig:
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose from {', '.join(VARIANTS)}")
+    return replace(base, **VARIANTS[variant])
+
+
+# ------------------------------------------------------------------ the model
+
+class Refiner(nn.Module):
+    """DiT velocity network + (optional) image encoder + the latent scale."""
+
+    def __init__(self, dit_config: DiTConfig, image: bool = True, image_size: int = 64,
+                 path: str = "data"):
+        super().__init__()
+        if path not in ("data", "noise"):
+            raise ValueError(f"path must be 'data' or 'noise', got {path!r}")
+        dit_config = replace(dit_config, image_dim=dit_config.image_dim if image else 0,
+                             coarse_condition=path == "noise")
+        self.path = path
+        self.dit = DiT(dit_config)
+        self.image_encoder = (PatchImageEncoder(dit_config.image_dim, image_size)
+                              if image else None)
+        self.register_buffer("latent_scale", torch.ones(()))
+
+    @property
+    def uses_image(self) -> bool:
+        return self.image_encoder is not None
+
+    def encode_images(self, images: torch.Tensor | None) -> torch.Tensor | None:
+        """(B, H, W, 3) uint8 → (B, P, D) image tokens (None without an image encoder)."""
+        if self.image_encoder is None or images is None:
+            return None
+        return self.image_encoder(images)
+
+    def velocity(self, z: torch.Tensor, t: torch.Tensor, image_tokens: torch.Tensor | None,
+                 coarse: torch.Tensor | None, guidance: float = 1.0) -> torch.Tensor:
+        """v(z, t) on scaled latents (B, M, C); ``guidance`` ≠ 1 applies classifier-free guidance."""
+        coarse_tokens = coarse if self.path == "noise" else None
+        v = self.dit(z, t, image_tokens, coarse_tokens)                           # (B, M, C)
+        if guidance != 1.0 and image_tokens is not None:
+            v_uncond = self.dit(z, t, torch.zeros_like(image_tokens), coarse_tokens)  # (B, M, C)
+            v = guided(v, v_uncond, guidance)
+        return v
+
+    def source(self, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
+               generator: torch.Generator | None = None,
+               schedule: NoiseSchedule = NoiseSchedule()) -> torch.Tensor:
+        """Where sampling starts, on scaled latents: the (noise-augmented) coarse latent, or pure
+        noise for the noise → fine path."""
+        if self.path == "noise":
+            return torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
+        level = torch.as_tensor(noise_level)
+        if level.numel() == 1 and int(level) == 0:
+            return z0
+        return schedule.augment(z0, level, generator)
+
+
+def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_channels: int,
+                  n_tokens: int) -> Refiner:
+    dit_config = DIT_PRESETS[dit_preset] if isinstance(dit_preset, str) else dit_preset
+    dit_config = replace(dit_config, latent_channels=latent_channels, n_tokens=n_tokens)
+    return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path)
+
+
+# ------------------------------------------------------------------ training
+
+def _batch(lp: LatentPairs, idx: np.ndarray, scale: float, device) -> dict[str, torch.Tensor]:
+    return {"z0": torch.from_numpy(lp.z0[idx]).to(device) * scale,
+            "z1": torch.from_numpy(lp.z1[idx]).to(device) * scale,
+            "images": torch.from_numpy(lp.images[idx]).to(device)}
+
+
+def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
+              rng: np.random.Generator, gen: torch.Generator) -> torch.Tensor:
+    """One rectified-flow loss: draw t, noise level and condition dropout from ``rng``/``gen``."""
+    z0, z1 = batch["z0"], batch["z1"]                                             # (B, M, C)
+    b = z0.shape[0]
+    level = torch.from_numpy(rng.integers(0, cfg.noise_aug_max + 1, b)) if cfg.noise_aug_max else 0
+    src = model.source(z0, level, gen)                                           # (B, M, C)
+    t = torch.from_numpy(rng.random(b)).to(z0.device, z0.dtype)                  # (B,)
+    z_t, target = interpolate(src, z1, t)                                        # (B, M, C) × 2
+    tokens = model.encode_images(batch["images"]) if model.uses_image else None  # (B, P, D)
+    if tokens is not None and cfg.cond_dropout:
+        keep = torch.from_numpy(rng.random(b) >= cfg.cond_dropout).to(tokens.device)
+        tokens = tokens * keep[:, None, None].to(tokens.dtype)                   # zeros = unconditional
+    v = model.velocity(z_t, t, tokens, z0)                                       # (B, M, C)
+    return flow_matching_loss(v, target)
+
+
+@torch.no_grad()
+def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None, steps: int,
+                   guidance: float = 1.0, noise_level: int = 0, sampler: str = "euler",
+                   seed: int = 0, progress: bool = False):
+    """Scaled coarse latents (B, M, C) → the flow's trajectory (:class:`dg3dlab.flow.Trajectory`)."""
+    from .flow import SAMPLERS
+    gen = torch.Generator(device=z0.device).manual_seed(seed)
+    tokens = model.encode_images(images)
+    start = model.source(z0, noise_level, gen)
+    return SAMPLERS[sampler](lambda z, t: model.velocity(z, t, tokens, z0, guidance), start, steps,
+                             progress=progress)
+
+
+@torch.no_grad()
+def latent_eval(model: Refiner, lp: LatentPairs, cfg: FlowTrainConfig, device) -> dict:
+    """Cheap held-out numbers in latent space: mean ‖z − z1‖² of the refined vs the coarse latent."""
+    model.eval()
+    n = min(cfg.eval_shapes, len(lp))
+    batch = _batch(lp, np.arange(n), float(model.latent_scale), device)
+    traj = sample_latents(model, batch["z0"], batch["images"], cfg.eval_sampler_steps,
+                          seed=cfg.seed)
+    refined = float((traj.final - batch["z1"]).pow(2).mean())
+    coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
+    model.train()
+    return {"latent_mse_refined": refined, "latent_mse_coarse": coarse,
+            "latent_mse_ratio": refined / max(coarse, 1e-12),
+            "straightness": traj.straightness()}
+
+
+def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: FlowTrainConfig,
+               dit_preset: str | DiTConfig = "classroom", variant: str = "full",
+               resume: bool = False, device: str = "cpu", progress: bool = True,
+               stop_after: int | None = None) -> TrainResult:
+    """Train the flow of ``variant`` on latent pairs of ``data_root`` encoded by ``vae``.
+
+    Checkpoints (weights + configs + latent scale + VAE sha256) go to ``out``; the resumable
+    state (optimiser, scheduler, step, history) beside it. Every random choice of step k comes
+    from generators seeded by (seed, k), so ``resume`` reproduces an uninterrupted run.
+    """
+    out = Path(out)
+    vae = vae.to(device).eval()
+    vae_id = weights_digest(vae)
+    train_lp = encode_pairs(vae, data_root, "train", cfg.strategy, seed=cfg.match_seed,
+                            progress=progress)
+    held_lp = encode_pairs(vae, data_root, "heldout", cfg.strategy, seed=cfg.match_seed,
+                           max_pairs=cfg.eval_shapes, progress=progress)
+    torch.manual_seed(cfg.seed)
+    model = build_refiner(dit_preset, cfg, vae.config.latent_channels, vae.config.n_tokens).to(device)
+    model.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+                            betas=(0.9, 0.99))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
+    dit_config = asdict(model.dit.config)
+    start, history, elapsed = 0, [], 0.0
+    spath = state_path(out)
+    if resume and spath.exists():
+        state = load_checkpoint(spath, "flow-train", map_location=device)
+        if state["train_config"] != asdict(cfg) or state["dit_config"] != dit_config \
+                or state["vae_sha256"] != vae_id:
+            raise CheckpointError(f"{spath}: was made with other settings or another VAE; "
+                                  "drop --resume or use the same ones")
+        load_state_strict(model, state["model"], spath)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        start, history, elapsed = state["step"], state["history"], state["seconds"]
+
+    def save(step: int):
+        common = {"dit_config": dit_config, "train_config": asdict(cfg), "variant": variant,
+                  "vae_sha256": vae_id, "vae_config": asdict(vae.config), "history": history,
+                  "step": step, "seconds": elapsed,
+                  "data": {"root": str(data_root), "n_train": len(train_lp),
+                           "latents": train_lp.summary()}}
+        save_checkpoint(out, {"kind": "flow", "model": model.state_dict(), **common})
+        save_checkpoint(spath, {"kind": "flow-train", "model": model.state_dict(),
+                                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                                **common})
+
+    autocast = torch.autocast("cpu" if str(device).startswith("cpu") else "cuda",
+                              dtype=torch.bfloat16, enabled=cfg.bf16)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=cfg.steps, initial=start, desc=f"train-flow {variant}", unit="step")
+    model.train()
+    scale = float(model.latent_scale)
+    t_last, running, done = time.perf_counter(), None, start
+    for step in range(start, cfg.steps):
+        rng = np.random.default_rng([cfg.seed, step])
+        gen = torch.Generator(device=device).manual_seed(int(rng.integers(2 ** 62)))
+        batch = _batch(train_lp, rng.integers(0, len(train_lp), cfg.batch_size), scale, device)
+        with autocast:
+            loss = flow_loss(model, batch, cfg, rng, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        sched.step()
+        value = float(loss.detach())
+        running = value if running is None else 0.95 * running + 0.05 * value
+        now = time.perf_counter()
+        elapsed += now - t_last
+        t_last = now
+        done = step + 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{running:.4f}")
+        if done % cfg.eval_every == 0 or done == cfg.steps:
+            record = {"step": done, "seconds": round(elapsed, 1), "train_loss": running,
+                      "lr": sched.get_last_lr()[0], **latent_eval(model, held_lp, cfg, device)}
+            history.append(record)
+            if bar is not None:
+                bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
+                                      for k, v in record.items()}))
+            t_last = time.perf_counter()
+        if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
+            save(done)
+            t_last = time.perf_counter()
+        if done == stop_after:
+            break
+    if bar is not None:
+        bar.close()
+    if start >= cfg.steps and not out.exists():
+        save(cfg.steps)
+    if cfg.steps == 0:
+        save(0)
+    atomic_write_text(out.with_suffix(".history.json"), json.dumps(history, indent=1))
+    return TrainResult(out, done if start < cfg.steps else cfg.steps, elapsed, history)
+
+
+def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,
+                                  device: str = "cpu") -> tuple[Refiner, dict]:
+    """A trained :class:`Refiner` (eval mode) and its payload; checks it was made for ``vae``."""
+    payload = load_checkpoint(path, "flow", map_location=device)
+    try:
+        cfg = FlowTrainConfig(**payload["train_config"])
+        dit_config = DiTConfig(**payload["dit_config"])
+    except TypeError as exc:
+        raise CheckpointError(f"{path}: config does not fit this version ({exc})") from None
+    if vae is not None and weights_digest(vae) != payload["vae_sha256"]:
+        raise CheckpointError(f"{path}: this refiner was trained on another VAE "
+                              f"(sha256 {payload['vae_sha256'][:12]}…, given {weights_digest(vae)[:12]}…)")
+    model = Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path).to(device)
+    load_state_strict(model, payload["model"], path)
+    return model.eval(), payload
