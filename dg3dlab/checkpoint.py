@@ -25,7 +25,7 @@ CHECKPOINT_FORMAT = 1
 def _digest(state_dict: dict[str, torch.Tensor]) -> str:
     h = hashlib.sha256()
     for name in sorted(state_dict):
-        t = state_dict[name].detach().cpu().contiguous()
+        t = state_dict[name].detach().cpu().contiguous().reshape(-1)   # 0-d tensors too
         h.update(name.encode())
         h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()

@@ -86,6 +86,15 @@ def cmd_demo(args) -> int:
 
     result = run_demo(args.samples, args.out)
     print(result.summary())
+    from .data.samples import default_refiner_checkpoint, default_vae_checkpoint
+
+    refiner = default_refiner_checkpoint()
+    if not refiner.exists():
+        print(f"(no refiner checkpoint at {refiner}: skipping the refinement part of the demo)")
+        return 0
+    from .viz.demo import run_refine_demo
+
+    print(run_refine_demo(args.samples, args.out, refiner, default_vae_checkpoint()).summary())
     return 0
 
 
@@ -157,6 +166,100 @@ def cmd_eval_vae(args) -> int:
             "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
                        f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else ""),
             "commit": git_commit(), **report.as_json()}})
+    return 0
+
+
+def _load_vae(path: str | None, device: str):
+    from .data.samples import default_vae_checkpoint
+    from .train import build_vae_from_checkpoint
+
+    ckpt = Path(path) if path else default_vae_checkpoint()
+    model, payload = build_vae_from_checkpoint(ckpt, device=device)
+    return model, payload, ckpt
+
+
+def _load_refiner(path: str | None, vae_path: str | None, device: str):
+    from .data.samples import default_refiner_checkpoint
+    from .refiner import build_refiner_from_checkpoint
+
+    vae, vae_payload, _ = _load_vae(vae_path, device)
+    ckpt = Path(path) if path else default_refiner_checkpoint()
+    refiner, payload = build_refiner_from_checkpoint(ckpt, vae, device=device)
+    return refiner, payload, vae, vae_payload, ckpt
+
+
+def _settings(args):
+    from .refine import RefineSettings
+
+    return RefineSettings(steps=args.steps, guidance=args.cfg, noise_level=args.noise_aug,
+                          sampler=args.sampler, resolution=args.resolution, seed=args.seed)
+
+
+def cmd_train_flow(args) -> int:
+    from dataclasses import replace
+
+    from .refiner import FLOW_TRAIN_PRESETS, train_flow, variant_config
+
+    vae, vae_payload, vae_ckpt = _load_vae(args.vae, args.device)
+    cfg = variant_config(FLOW_TRAIN_PRESETS[args.preset], args.variant)
+    if args.steps is not None:
+        cfg = replace(cfg, steps=args.steps)
+    tc = vae_payload["train_config"]
+    root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
+                      args.quiet)
+    result = train_flow(args.out, vae, root, cfg, dit_preset=args.preset, variant=args.variant,
+                        resume=args.resume, device=args.device, progress=not args.quiet)
+    from ._provenance import git_commit, machine
+
+    _update_manifest(Path(args.out), {
+        "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
+        "commit": git_commit(), "preset": args.preset, "variant": args.variant,
+        "device": args.device, "vae": str(vae_ckpt), "seed": cfg.seed, "steps": result.steps,
+        "train_seconds": round(result.seconds, 1), "final_heldout_latents": result.final,
+        "machine": machine()})
+    print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
+          f"last held-out: {json.dumps(result.final)}")
+    return 0
+
+
+def cmd_eval_flow(args) -> int:
+    from .refine import evaluate_flow
+
+    refiner, payload, vae, vae_payload, ckpt = _load_refiner(args.ckpt, args.vae, args.device)
+    tc = vae_payload["train_config"]
+    root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
+                      args.quiet or args.json, only_split="heldout")
+    report = evaluate_flow(refiner, vae, root, settings=_settings(args), max_shapes=args.max_shapes,
+                           n_points=args.points, progress=not (args.quiet or args.json))
+    print(json.dumps(report.as_json()) if args.json else report.table())
+    if args.record:
+        from ._provenance import git_commit
+
+        _update_manifest(ckpt, {"eval": {
+            "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
+            "commit": git_commit(), **report.as_json()}})
+    return 0
+
+
+def cmd_refine(args) -> int:
+    from .errors import UnsupportedFormatError
+    from .geometry.io import load_mesh, save_mesh
+    from .refine import load_image, refine_mesh
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".obj", ".ply", ".stl", ".off", ".glb"):
+        raise UnsupportedFormatError(f"{out}: output format must be .obj, .ply, .stl, .off or .glb")
+    mesh = load_mesh(args.input, max_faces=args.max_faces)
+    image = load_image(args.image) if args.image else None
+    refiner, _, vae, _, _ = _load_refiner(args.ckpt, args.vae, args.device)
+    result = refine_mesh(refiner, vae, mesh, image, _settings(args), progress=not args.quiet)
+    save_mesh(result.refined, out)
+    if args.preview:
+        from .viz.preview import save_refine_preview
+
+        save_refine_preview(result, args.preview)
+    times = ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items())
+    print(f"{out}: {len(result.refined.faces)} faces (prompt: {result.image_source}; {times})")
     return 0
 
 
@@ -274,6 +377,55 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
+
+    def refine_options(s):
+        s.add_argument("--steps", type=_positive_int, default=10, help="sampler steps")
+        s.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale (1: off)")
+        s.add_argument("--noise-aug", type=int, default=0, help="integer DDPM noise level added to z0")
+        s.add_argument("--sampler", choices=("euler", "heun"), default="euler")
+        s.add_argument("--resolution", type=_positive_int, default=64, help="marching-cubes grid")
+        s.add_argument("--seed", type=int, default=0)
+        s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
+        s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+
+    from .refiner import FLOW_TRAIN_PRESETS, VARIANTS
+
+    s = sub.add_parser("train-flow", help="train the flow refiner of one ablation variant")
+    s.add_argument("--preset", choices=tuple(FLOW_TRAIN_PRESETS), default="classroom")
+    s.add_argument("--variant", choices=tuple(VARIANTS), default="full")
+    s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--steps", type=int, default=None, help="override the preset's steps (0: untrained)")
+    s.add_argument("--resume", action="store_true")
+    s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
+    s.add_argument("--data", default=None, help="pair folder (default: the VAE's, regenerated)")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_flow)
+
+    s = sub.add_parser("eval-flow", help="held-out metrics of a refiner checkpoint")
+    s.add_argument("--ckpt", default=None, help="default: the shipped classroom refiner")
+    s.add_argument("--data", default=None)
+    s.add_argument("--points", type=_positive_int, default=100_000)
+    s.add_argument("--max-shapes", type=_positive_int, default=None)
+    s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
+    s.add_argument("--quiet", action="store_true")
+    refine_options(s)
+    s.set_defaults(func=cmd_eval_flow)
+
+    s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
+    s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("-o", "--output", required=True, help="refined mesh (format from the extension)")
+    s.add_argument("--image", default=None,
+                   help="prompt image (default: a front view rendered from the input)")
+    s.add_argument("--ckpt", default=None, help="refiner checkpoint (default: the shipped one)")
+    s.add_argument("--preview", default=None, help="write an input-vs-refined PNG here")
+    s.add_argument("--max-faces", type=_positive_int, default=2_000_000)
+    s.add_argument("--quiet", action="store_true")
+    refine_options(s)
+    s.set_defaults(func=cmd_refine)
 
     s = sub.add_parser("bench", help="time the hot paths against baselines measured in the same run")
     s.add_argument("--quick", action="store_true", help="smaller sizes (seconds)")

@@ -20,6 +20,7 @@ import trimesh
 
 from .autoencoding import decode_mesh, encode_surface
 from .data.pairs import PairDataset, front_image
+from .errors import ImageError
 from .flow import Trajectory
 from .geometry.grid import EmptySurfaceError
 from .geometry.io import normalize_mesh
@@ -56,6 +57,25 @@ class RefineResult:
     image: np.ndarray | None          # the prompt used (H, W, 3) uint8
     image_source: str                 # "given", "rendered from the input" or "none"
     seconds: dict = field(default_factory=dict)
+
+
+def load_image(path) -> np.ndarray:
+    """An image file → (H, W, 3) uint8; anything unreadable gives one-line :class:`ImageError`."""
+    from pathlib import Path
+
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageError(f"{path}: no image file here")
+    try:
+        with Image.open(path) as im:
+            img = np.asarray(im.convert("RGB"))
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        raise ImageError(f"{path}: not a readable image ({type(exc).__name__})") from None
+    if min(img.shape[:2]) < 8 or max(img.shape[:2]) > 8192:
+        raise ImageError(f"{path}: image size {img.shape[1]}×{img.shape[0]} is outside 8…8192 pixels")
+    return img
 
 
 def prompt_image(refiner: Refiner, mesh_unit: trimesh.Trimesh, image: np.ndarray | None

@@ -51,7 +51,7 @@ class FlowTrainConfig:
     """
 
     steps: int = 4000
-    batch_size: int = 16
+    batch_size: int = 8
     lr: float = 5e-4
     warmup: int = 200
     min_lr_ratio: float = 0.1
@@ -220,6 +220,9 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
     from generators seeded by (seed, k), so ``resume`` reproduces an uninterrupted run.
     """
     out = Path(out)
+    # Zero-initialised gates make many gradients (and Adam's second moments) denormal floats,
+    # which x86 CPUs process ~100× slower: flushing them to zero made a step 4× faster here.
+    torch.set_flush_denormal(True)
     vae = vae.to(device).eval()
     vae_id = weights_digest(vae)
     train_lp = encode_pairs(vae, data_root, "train", cfg.strategy, seed=cfg.match_seed,

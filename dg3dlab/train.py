@@ -221,6 +221,7 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
     """
     out = Path(out)
     cfg = train_config
+    torch.set_flush_denormal(True)   # denormal floats are ~100× slower on x86 CPUs
     torch.manual_seed(cfg.seed)
     model = VecSetVAE(model_config).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,

@@ -147,8 +147,8 @@ def test_permuting_query_points_permutes_tokens(smoke, batch):
         tokens = smoke.decode(mean)
         torch.testing.assert_close(smoke.decode(mean[:, perm]), tokens[:, perm], atol=1e-5, rtol=0)
         q = batch[2]
-        torch.testing.assert_close(smoke.query(tokens[:, perm], q), smoke.query(tokens, q),
-                                   atol=1e-5, rtol=0)
+        torch.testing.assert_close(smoke.query(tokens[:, perm], q, qp[:, perm]),
+                                   smoke.query(tokens, q, qp), atol=1e-5, rtol=0)
 
 
 def test_sampling_reproducible_by_generator(smoke, batch):
@@ -170,13 +170,13 @@ def test_sdf_function_matches_forward(smoke, batch):
         ref = smoke(points[:1], normals[:1], queries[:1], query_points=qp, sample=False).sdf[0]
         z = smoke.encode(points[:1], normals[:1], qp, sample=False).z
     for chunk in (65536, 7):   # one chunk, and many ragged ones
-        out = smoke.sdf_function(z, chunk=chunk)(queries[0].numpy())
+        out = smoke.sdf_function(z, qp, chunk=chunk)(queries[0].numpy())
         assert isinstance(out, np.ndarray) and out.dtype == np.float32 and out.shape == (100,)
         np.testing.assert_allclose(out, ref.numpy(), atol=1e-5)
-    fast = smoke.sdf_function(z, bf16=True)(queries[0].numpy())
+    fast = smoke.sdf_function(z, qp, bf16=True)(queries[0].numpy())
     assert fast.dtype == np.float32 and np.abs(fast - ref.numpy()).max() < 0.05
     with pytest.raises(ValueError):
-        smoke.sdf_function(torch.cat([z, z]))
+        smoke.sdf_function(torch.cat([z, z]), torch.cat([qp, qp]))
 
 
 def test_parameter_counts():
@@ -217,7 +217,7 @@ def test_smoke_vae_overfits_a_sphere():
     with torch.no_grad():
         z = model.encode(points, normals, qp, sample=False).z
     x = (np.random.default_rng(1).random((20000, 3)) - 0.5) * 1.1
-    pred_inside = model.sdf_function(z)(x) < 0
+    pred_inside = model.sdf_function(z, qp)(x) < 0
     true_inside = np.linalg.norm(x, axis=1) < 0.3
     iou = (pred_inside & true_inside).sum() / (pred_inside | true_inside).sum()
     print(f"sphere overfit: {steps} steps in {elapsed:.1f} s, final L1 {loss.item():.4f}, IoU {iou:.3f}")

@@ -38,6 +38,11 @@ def default_vae_checkpoint() -> Path:
     return samples_dir() / "checkpoints" / "vae_classroom.pt"
 
 
+def default_refiner_checkpoint() -> Path:
+    """The shipped classroom refiner (variant ``full``): ``<samples>/checkpoints/refiner_classroom.pt``."""
+    return samples_dir() / "checkpoints" / "refiner_classroom.pt"
+
+
 @dataclass
 class SampleFiles:
     family: str

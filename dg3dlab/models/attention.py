@@ -149,13 +149,23 @@ class LocalCrossAttentionBlock(nn.Module):
         query = self.q_proj(self.norm_q(x)).view(b, q_count, h, -1).transpose(1, 2)  # (B, H, Q, c)
         keys = self.k_proj(ctx).view(b, m, h, -1).transpose(1, 2)               # (B, H, M, c)
         values = self.v_proj(ctx).view(b, m, h, -1)                             # (B, M, H, c)
-        carried = anchors.to(values.dtype)[:, :, None].expand(-1, -1, h, -1)    # (B, M, H, 3)
-        values = torch.cat([values, carried], dim=-1).transpose(1, 2)           # (B, H, M, c+3)
         mask = self.neighbour_mask(query_xyz, anchors)                          # (B, 1, Q, M)
-        out = F.scaled_dot_product_attention(query, keys, values, attn_mask=mask)  # (B, H, Q, c+3)
-        read, centre = out[..., :-3], out[..., -3:]                             # (B, H, Q, c), (B, H, Q, 3)
+        if values.dtype == torch.float32:
+            carried = anchors[:, :, None].expand(-1, -1, h, -1)                 # (B, M, H, 3)
+            values = torch.cat([values, carried], dim=-1).transpose(1, 2)       # (B, H, M, c+3)
+            out = F.scaled_dot_product_attention(query, keys, values, attn_mask=mask)  # (B, H, Q, c+3)
+            read, centre = out[..., :-3], out[..., -3:]                         # (B, H, Q, c), (B, H, Q, 3)
+        else:
+            # Under bf16 autocast an anchor carried as a value would lose ~2e-3 of position
+            # (8-bit mantissa); the centre is computed again in fp32 instead.
+            read = F.scaled_dot_product_attention(query, keys, values.transpose(1, 2),
+                                                  attn_mask=mask)               # (B, H, Q, c)
+            with torch.autocast(query.device.type, enabled=False):
+                carried = anchors.float()[:, None].expand(-1, h, -1, -1)        # (B, H, M, 3)
+                centre = F.scaled_dot_product_attention(query.float(), keys.float(), carried,
+                                                        attn_mask=mask)         # (B, H, Q, 3)
         read = read.transpose(1, 2).reshape(b, q_count, width)                  # (B, Q, C)
-        offset = (query_xyz[:, None].to(centre.dtype) - centre) * self.offset_scale  # (B, H, Q, 3)
+        offset = (query_xyz[:, None].float() - centre.float()) * self.offset_scale  # (B, H, Q, 3)
         offset = self.offset_embed(offset).transpose(1, 2).flatten(2)           # (B, Q, H·E)
         x = x + self.out_proj(read) + self.offset_proj(offset)                  # (B, Q, C)
         x = x + self.mlp(self.norm_mlp(x))                                      # (B, Q, C)

@@ -44,7 +44,8 @@ class DiTConfig:
 
 DIT_PRESETS: dict[str, DiTConfig] = {
     "smoke": DiTConfig(latent_channels=8, width=32, depth=2, heads=2, image_dim=32, n_tokens=32),
-    "classroom": DiTConfig(),
+    # 4 × 128 (1.9 M parameters): ~0.2 s per batch-8 step on 2 CPU cores.
+    "classroom": DiTConfig(width=128, depth=4),
     # Paper: 24 blocks, width 768, 12 heads (368 M parameters with the release's conditioning).
     "paper": DiTConfig(latent_channels=64, width=768, depth=24, heads=12, image_dim=1024,
                        n_tokens=2048),

@@ -1,0 +1,166 @@
+"""Latent cache, flow training (determinism, resume, variants), the refine pipeline and its CLI."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dg3dlab.checkpoint import load_checkpoint
+from dg3dlab.cli import main
+from dg3dlab.errors import CheckpointError
+from dg3dlab.latents import cache_path, encode_pairs
+from dg3dlab.refine import RefineSettings, evaluate_flow, refine_mesh
+from dg3dlab.refiner import (FLOW_TRAIN_PRESETS, VARIANTS, build_refiner_from_checkpoint,
+                             train_flow, variant_config)
+from dg3dlab.train import build_vae_from_checkpoint, state_path, train_vae, vae_presets
+
+CFG = replace(FLOW_TRAIN_PRESETS["smoke"], steps=8, eval_every=4, checkpoint_every=4)
+
+
+@pytest.fixture(scope="module")
+def flow(smoke_vae, smoke_pairs, tmp_path_factory):
+    vae, _ = smoke_vae
+    out = tmp_path_factory.mktemp("flow") / "refiner.pt"
+    result = train_flow(out, vae, smoke_pairs, CFG, dit_preset="smoke", progress=False)
+    return result
+
+
+def _weights(path):
+    return load_checkpoint(path, "flow")["model"]
+
+
+def test_latent_cache_is_written_once_and_reused(smoke_vae, smoke_pairs):
+    vae, _ = smoke_vae
+    first = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
+    files = list((smoke_pairs / "latents").glob("*-nn-*-train.npz"))
+    assert len(files) == 1
+    stamp = files[0].stat().st_mtime_ns
+    again = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
+    assert files[0].stat().st_mtime_ns == stamp
+    np.testing.assert_array_equal(first.z0, again.z0)
+    m = vae.config.n_tokens
+    assert first.z0.shape == first.z1.shape == (len(first), m, vae.config.latent_channels)
+    assert first.coarse_queries.shape == (len(first), m, 3)
+    assert first.images.dtype == np.uint8 and first.images.ndim == 4
+    fresh = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False, use_cache=False)
+    np.testing.assert_allclose(fresh.z1, first.z1, atol=1e-6)
+    # A damaged cache file is rebuilt, not trusted.
+    files[0].write_bytes(b"garbage")
+    rebuilt = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
+    np.testing.assert_allclose(rebuilt.z1, first.z1, atol=1e-6)
+
+
+def test_matching_strategies_give_different_coarse_latents(smoke_vae, smoke_pairs):
+    vae, _ = smoke_vae
+    nn = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
+    fps = encode_pairs(vae, smoke_pairs, "train", "fps", progress=False)
+    np.testing.assert_allclose(nn.z1, fps.z1, atol=1e-6)          # same fine side
+    # Matched tokens sit much closer to their fine partners than independent FPS ones.
+    assert nn.match_distance.mean() < 0.5 * fps.match_distance.mean()
+
+
+def test_training_writes_checkpoint_history_and_is_deterministic(flow, smoke_vae, smoke_pairs, tmp_path):
+    assert flow.checkpoint.exists() and state_path(flow.checkpoint).exists()
+    assert [r["step"] for r in flow.history] == [4, 8]
+    for key in ("train_loss", "latent_mse_refined", "latent_mse_coarse", "straightness"):
+        assert np.isfinite(flow.history[-1][key])
+    again = train_flow(tmp_path / "again.pt", smoke_vae[0], smoke_pairs, CFG, dit_preset="smoke",
+                       progress=False)
+    for k, v in _weights(flow.checkpoint).items():
+        assert torch.equal(v, _weights(again.checkpoint)[k]), k
+
+
+def test_resume_equals_uninterrupted(flow, smoke_vae, smoke_pairs, tmp_path):
+    out = tmp_path / "resumed.pt"
+    first = train_flow(out, smoke_vae[0], smoke_pairs, CFG, dit_preset="smoke", progress=False,
+                       stop_after=4)
+    assert first.steps == 4
+    train_flow(out, smoke_vae[0], smoke_pairs, CFG, dit_preset="smoke", progress=False, resume=True)
+    for k, v in _weights(flow.checkpoint).items():
+        assert torch.equal(v, _weights(out)[k]), k
+    with pytest.raises(CheckpointError, match="other settings"):
+        train_flow(out, smoke_vae[0], smoke_pairs, replace(CFG, lr=0.1), dit_preset="smoke",
+                   progress=False, resume=True)
+
+
+def test_refiner_refuses_another_vae(flow, smoke_pairs, tmp_path):
+    model_cfg, train_cfg = vae_presets("smoke")
+    other = tmp_path / "other_vae.pt"
+    train_vae(other, model_cfg, replace(train_cfg, steps=2, seed=5), smoke_pairs, progress=False)
+    with pytest.raises(CheckpointError, match="another VAE"):
+        build_refiner_from_checkpoint(flow.checkpoint, build_vae_from_checkpoint(other)[0])
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_every_variant_trains(variant, smoke_vae, smoke_pairs, tmp_path):
+    cfg = variant_config(replace(CFG, steps=2, eval_every=2, checkpoint_every=2), variant)
+    result = train_flow(tmp_path / f"{variant}.pt", smoke_vae[0], smoke_pairs, cfg,
+                        dit_preset="smoke", variant=variant, progress=False)
+    refiner, payload = build_refiner_from_checkpoint(result.checkpoint, smoke_vae[0])
+    assert payload["variant"] == variant
+    assert refiner.uses_image == (variant != "no-image")
+    assert refiner.path == ("noise" if variant == "cross-attn" else "data")
+    assert np.isfinite(result.history[-1]["train_loss"])
+
+
+def test_untrained_refiner_returns_the_vae_reconstruction_of_the_input(smoke_vae, smoke_pairs, tmp_path):
+    vae = smoke_vae[0]
+    result = train_flow(tmp_path / "untrained.pt", vae, smoke_pairs, replace(CFG, steps=0),
+                        dit_preset="smoke", progress=False)
+    refiner, _ = build_refiner_from_checkpoint(result.checkpoint, vae)
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.4)
+    out = refine_mesh(refiner, vae, mesh, settings=RefineSettings(steps=3, resolution=32))
+    torch.testing.assert_close(out.trajectory.final, out.trajectory.states[0])
+    assert out.image_source == "rendered from the input"
+
+
+def test_refine_restores_the_input_frame(flow, smoke_vae):
+    refiner, _ = build_refiner_from_checkpoint(flow.checkpoint, smoke_vae[0])
+    mesh = trimesh.creation.box(extents=(2.0, 1.0, 1.5)).apply_translation((100.0, -50.0, 7.0))
+    mesh = mesh.subdivide().subdivide()
+    out = refine_mesh(refiner, smoke_vae[0], mesh, settings=RefineSettings(steps=2, resolution=32))
+    if len(out.refined.faces):
+        centre = out.refined.bounds.mean(0)
+        assert np.linalg.norm(centre - mesh.bounds.mean(0)) < 1.0    # same place, not the unit box
+        assert out.refined.extents.max() > 1.0                       # same scale
+    assert set(out.seconds) == {"prepare", "flow", "decode"}
+
+
+def test_evaluate_flow_reports_all_rows(flow, smoke_vae, smoke_pairs):
+    refiner, _ = build_refiner_from_checkpoint(flow.checkpoint, smoke_vae[0])
+    rep = evaluate_flow(refiner, smoke_vae[0], smoke_pairs, settings=RefineSettings(steps=2, resolution=32),
+                        n_points=2000, progress=False)
+    js = rep.as_json()
+    assert js["n_shapes"] >= 1
+    for row in ("refined", "coarse", "vae_coarse"):
+        assert set(js[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency"}
+        assert all(np.isfinite(v) for v in js[row].values())
+
+
+def test_refine_cli_round_trip_and_bad_input(flow, smoke_vae, tmp_path, capsys):
+    _, vae_path = smoke_vae
+    src = tmp_path / "in.ply"
+    trimesh.creation.icosphere(subdivisions=3, radius=3.0).apply_translation((5, 0, 0)).export(src)
+    out, preview = tmp_path / "out.obj", tmp_path / "preview.png"
+    rc = main(["refine", str(src), "-o", str(out), "--ckpt", str(flow.checkpoint), "--vae", str(vae_path),
+               "--steps", "2", "--resolution", "32", "--preview", str(preview), "--quiet"])
+    assert rc == 0 and preview.exists()
+    if out.exists():
+        assert abs(trimesh.load(out).bounds.mean(0)[0] - 5.0) < 1.5
+    capsys.readouterr()
+    bad = tmp_path / "bad.obj"
+    bad.write_text("not a mesh at all\n" * 5)
+    missing_out = tmp_path / "never.obj"
+    rc = main(["refine", str(bad), "-o", str(missing_out), "--ckpt", str(flow.checkpoint),
+               "--vae", str(vae_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("dg3dlab: error:") and len(err.strip().splitlines()) == 1
+    assert not missing_out.exists()
+    rc = main(["refine", str(src), "-o", str(tmp_path / "x.obj"), "--image", str(bad),
+               "--ckpt", str(flow.checkpoint), "--vae", str(vae_path)])
+    assert rc == 2 and "image" in capsys.readouterr().err
+    rc = main(["refine", str(src), "-o", str(tmp_path / "x.xyz"), "--ckpt", str(flow.checkpoint),
+               "--vae", str(vae_path)])
+    assert rc == 2
