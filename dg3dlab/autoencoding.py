@@ -39,12 +39,15 @@ def encode_surface(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
 
 
 def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64,
-                anchors: torch.Tensor | None = None) -> trimesh.Trimesh:
+                anchors: torch.Tensor | None = None, narrow_band: float | None = None
+                ) -> trimesh.Trimesh:
     """Latent (1, M, C) → marching-cubes mesh of its SDF on a ``resolution``³ grid.
 
     ``anchors`` (1, M, 3), the tokens' query points, are required by a local decoder.
+    ``narrow_band`` (e.g. 0.04, below the training truncation 0.05) queries the decoder exactly
+    only near the surface (:func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`).
     """
-    return sdf_to_mesh(model.sdf_function(z, anchors), resolution)
+    return sdf_to_mesh(model.sdf_function(z, anchors), resolution, narrow_band=narrow_band)
 
 
 def reconstruct(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,

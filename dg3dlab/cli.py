@@ -107,8 +107,15 @@ def _pairs_for(preset_name: str, n: int, seed: int, data: str | None, workers: i
     # One folder per (preset, seed): pair i depends only on (seed, i), so a smaller or larger
     # request reuses every pair already made.
     root = Path(data) if data else Path("runs") / f"pairs-{preset_name}-s{seed}"
-    if data and (root / "manifest.json").exists():
+    manifest = root / "manifest.json"
+    if data and manifest.exists():
         return root
+    if manifest.exists():
+        held = json.loads(manifest.read_text())
+        # Never shrink a folder's manifest: a smaller request (the lecture preset's 400 pairs in
+        # the classroom preset's 800-pair folder) reuses it and reads only its first n pairs.
+        if held["n"] >= n and held.get("only_split") in (None, only_split):
+            return root
     generate_pairs(root, n, seed=seed, config=pair_preset(preset_name), workers=workers,
                    progress=not quiet, only_split=only_split)
     return root

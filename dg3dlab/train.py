@@ -237,9 +237,9 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start, history, elapsed = state["step"], state["history"], state["seconds"]
-    train_set = PairDataset(data_root, "train")
+    train_set = PairDataset(data_root, "train", limit=cfg.n_pairs)
     train_data = VAETrainingData(train_set, progress=progress)
-    held_data = VAETrainingData(PairDataset(data_root, "heldout"), progress=progress)
+    held_data = VAETrainingData(PairDataset(data_root, "heldout", limit=cfg.n_pairs), progress=progress)
     data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
                  "manifest_seed": train_set.manifest["seed"],
                  "config_digest": train_set.manifest["config_digest"]}

@@ -128,3 +128,19 @@ def test_only_split_makes_just_that_split_and_notices_a_complete_folder(tmp_path
     assert again.generated == 0
     assert json.loads((out / "manifest.json").read_text())["only_split"] is None
     assert len(PairDataset(out, "train")) == n - len(held)
+
+
+def test_a_smaller_request_never_shrinks_a_pair_folder(tmp_path, monkeypatch):
+    """The lecture preset (fewer pairs) once rewrote the classroom folder's manifest to its own n,
+    silently halving a later classroom run's training set. Now the folder keeps its n, and a run
+    reads its first n pairs through ``limit``."""
+    from dg3dlab.cli import _pairs_for
+
+    monkeypatch.chdir(tmp_path)
+    root = _pairs_for("smoke", 6, 0, None, 1, True)
+    assert json.loads((root / "manifest.json").read_text())["n"] == 6
+    again = _pairs_for("smoke", 4, 0, None, 1, True)
+    assert again == root and json.loads((root / "manifest.json").read_text())["n"] == 6
+    every = PairDataset(root, "train").indices
+    first4 = PairDataset(root, "train", limit=4).indices
+    assert first4 == [i for i in every if i < 4] and len(first4) < len(every)

@@ -292,7 +292,9 @@ def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
 class PairDataset:
     """The pairs of a directory made by :func:`generate_pairs`, optionally one split."""
 
-    def __init__(self, root: str | os.PathLike, split: str | None = None):
+    def __init__(self, root: str | os.PathLike, split: str | None = None, limit: int | None = None):
+        """``limit``: only pairs with index < limit (a run that asked for fewer pairs than the
+        folder holds sees exactly its own pairs and split)."""
         self.root = Path(root)
         manifest_path = self.root / "manifest.json"
         if not manifest_path.exists():
@@ -309,6 +311,8 @@ class PairDataset:
             self.indices = list(self.manifest["split"][split])
         else:
             raise ValueError(f"split must be 'train', 'heldout' or None, not {split!r}")
+        if limit is not None:
+            self.indices = [i for i in self.indices if i < limit]
 
     def __len__(self) -> int:
         return len(self.indices)

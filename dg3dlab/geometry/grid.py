@@ -45,6 +45,38 @@ def evaluate_grid(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
     return out.reshape(resolution, resolution, resolution)
 
 
+def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
+                              bound: float = DEFAULT_BOUND, band: float = 0.04,
+                              coarse: int | None = None) -> tuple[np.ndarray, float]:
+    """Like :func:`evaluate_grid`, but exact only near the surface; returns (values, fraction
+    of the grid evaluated exactly).
+
+    A coarse grid (``coarse`` points per axis, default R/2) is evaluated first; the fine points in
+    coarse cells with some |value| < ``band`` (dilated by one cell) are evaluated exactly, the rest
+    take the trilinear interpolation of the coarse grid — far from the surface only the sign matters
+    to marching cubes. Safe when every surface point has a coarse sample within ``band``: i.e.
+    band ≥ √3/2 · the coarse spacing (0.031 for 32 points over 1.1) and the field is a (truncated)
+    distance no flatter than that. A learned SDF truncated at 0.05 qualifies with band 0.04.
+    """
+    from scipy.ndimage import binary_dilation, map_coordinates
+
+    rc = coarse or max(8, resolution // 2)
+    coarse_values = evaluate_grid(fn, rc, bound)
+    near = binary_dilation(np.abs(coarse_values) < band, iterations=1)
+    axis = np.linspace(-bound, bound, resolution, dtype=np.float32)
+    pos = (axis + bound) / (2 * bound) * (rc - 1)                         # fine axis in coarse units
+    cell = np.clip(np.rint(pos).astype(int), 0, rc - 1)
+    mask = near[np.ix_(cell, cell, cell)]                                 # (R, R, R)
+    i, j, k = np.meshgrid(pos, pos, pos, indexing="ij")
+    values = map_coordinates(coarse_values, [i.ravel(), j.ravel(), k.ravel()], order=1,
+                             mode="nearest").astype(np.float32).reshape(mask.shape)
+    idx = np.nonzero(mask)
+    if len(idx[0]):
+        pts = np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], axis=1)
+        values[idx] = np.asarray(fn(pts), dtype=np.float32).reshape(-1)
+    return values, float(mask.mean()) + (rc / resolution) ** 3
+
+
 class EmptySurfaceError(ValueError):
     """The field has no zero crossing inside the grid (nothing to mesh)."""
 
@@ -75,6 +107,14 @@ def marching_cubes(values: np.ndarray, level: float = 0.0, bound: float = DEFAUL
 
 def sdf_to_mesh(sdf: Callable[[np.ndarray], np.ndarray], resolution: int = 64,
                 bound: float = DEFAULT_BOUND, level: float = 0.0, progress: bool = False,
-                ) -> trimesh.Trimesh:
-    """Evaluate an SDF on a grid and mesh its zero level set."""
-    return marching_cubes(evaluate_grid(sdf, resolution, bound, progress=progress), level, bound)
+                narrow_band: float | None = None) -> trimesh.Trimesh:
+    """Evaluate an SDF on a grid and mesh its zero level set.
+
+    ``narrow_band`` (e.g. 0.04): evaluate exactly only near the surface
+    (:func:`evaluate_grid_narrow_band`) — 3–5× fewer queries for a learned decoder.
+    """
+    if narrow_band:
+        values, _ = evaluate_grid_narrow_band(sdf, resolution, bound, band=narrow_band)
+    else:
+        values = evaluate_grid(sdf, resolution, bound, progress=progress)
+    return marching_cubes(values, level, bound)
