@@ -38,7 +38,7 @@ def test_there_are_notebooks():
 def test_notebook_runs_headless_in_smoke_mode(notebook):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "JPY_SESSION_NAME")}
     env["DG3DLAB_SMOKE"] = "1"
-    cmd = [sys.executable, "-m", "pytest", "--nbmake", "--nbmake-timeout=300", "-q",
+    cmd = [sys.executable, "-m", "pytest", "--nbmake", "--nbmake-timeout=120", "-q",
            "-p", "no:cacheprovider", str(notebook.relative_to(REPO))]
     out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, f"{' '.join(cmd)} failed (rc={out.returncode}):\n{out.stdout[-6000:]}\n{out.stderr[-3000:]}"
