@@ -51,10 +51,11 @@ def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64,
 
 
 def reconstruct(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
-                resolution: int = 64, seed: int = 0) -> trimesh.Trimesh:
+                resolution: int = 64, seed: int = 0, narrow_band: float | None = None
+                ) -> trimesh.Trimesh:
     """Encode then decode one surface: the VAE's reconstruction as a mesh."""
     enc = encode_surface(model, points, normals, seed=seed)
-    return decode_mesh(model, enc.z, resolution, enc.query_points)
+    return decode_mesh(model, enc.z, resolution, enc.query_points, narrow_band)
 
 
 def decode_token_subset(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,

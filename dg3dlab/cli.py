@@ -164,14 +164,16 @@ def cmd_eval_vae(args) -> int:
     root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
                       args.quiet or args.json, only_split="heldout")
     report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
-                          max_shapes=args.max_shapes, progress=not (args.quiet or args.json))
+                          max_shapes=args.max_shapes, progress=not (args.quiet or args.json),
+                          narrow_band=args.narrow_band)
     print(json.dumps(report.as_json()) if args.json else report.table())
     if args.record:
         from ._provenance import git_commit
 
         _update_manifest(ckpt, {"eval": {
             "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
-                       f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else ""),
+                       f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else "")
+                       + (f" --narrow-band {args.narrow_band}" if args.narrow_band else ""),
             "commit": git_commit(), **report.as_json()}})
     return 0
 
@@ -382,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
+    s.add_argument("--narrow-band", type=float, default=None,
+                   help="decode exactly only within this distance of the surface (e.g. 0.04; faster)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
 

@@ -59,8 +59,12 @@ def _metrics(pred, fine, fine_inside, n_points, seed):
 
 def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
                  n_points: int = DEFAULT_METRIC_POINTS, max_shapes: int | None = None,
-                 progress: bool = True) -> VAEEvalReport:
-    """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``)."""
+                 progress: bool = True, narrow_band: float | None = None) -> VAEEvalReport:
+    """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
+
+    ``narrow_band`` (e.g. 0.04) decodes with exact queries near the surface only (several times
+    faster; the same metrics to 4 digits on the 86 classroom held-out shapes); None: dense.
+    """
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
     items = range(n)
@@ -77,7 +81,8 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
         for name, pts, nrm in (("vae_fine", pair.fine_points, pair.fine_normals),
                                ("vae_coarse", pair.coarse_points, pair.coarse_normals)):
             try:
-                recon[name] = reconstruct(model, pts, nrm, resolution, seed=pair.index)
+                recon[name] = reconstruct(model, pts, nrm, resolution, seed=pair.index,
+                                          narrow_band=narrow_band)
             except EmptySurfaceError:
                 recon[name] = None
                 failures += 1

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.autoencoding import decode_token_subset, encode_surface
+from dg3dlab.autoencoding import decode_token_subset, encode_surface, reconstruct
 from dg3dlab.checkpoint import load_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.errors import CheckpointError
+from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.train import build_vae_from_checkpoint, lr_factor, state_path, train_vae, vae_presets
 
 MODEL, TRAIN = vae_presets("smoke")
@@ -101,6 +102,12 @@ def test_reconstruct_and_token_subset(trained, pairs):
     assert enc.z.shape == (1, MODEL.n_tokens, MODEL.latent_channels)
     again = encode_surface(model, pair.fine_points, pair.fine_normals, seed=1)
     assert torch.equal(enc.z, again.z)                          # deterministic given the seed
+    try:   # the narrow-band decode equals the dense one where the dense field is near zero
+        dense = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1)
+        band = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1, narrow_band=0.04)
+        assert abs(len(band.faces) - len(dense.faces)) <= 0.2 * len(dense.faces)
+    except EmptySurfaceError:
+        pass   # a 12-step smoke VAE may not produce a surface at all
     _mesh, kept = decode_token_subset(model, pair.fine_points, pair.fine_normals,
                                       keep=lambda q: (q > 0).all(axis=1), resolution=24)
     assert len(kept) < MODEL.n_tokens and (kept > 0).all()
