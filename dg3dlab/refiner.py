@@ -19,8 +19,6 @@ its weights' sha256 and refuses a different VAE.
 
 from __future__ import annotations
 
-import json
-import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -28,15 +26,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from ._atomic import atomic_write_text
-from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint, weights_digest
+from .checkpoint import load_checkpoint, load_state_strict, weights_digest
 from .errors import CheckpointError
-from .flow import NoiseSchedule, flow_matching_loss, guided, interpolate
+from .flow import SAMPLERS, NoiseSchedule, flow_matching_loss, guided, interpolate
 from .latents import LatentPairs, encode_pairs
 from .models.dit import DIT_PRESETS, DiT, DiTConfig
 from .models.image_encoder import PatchImageEncoder
 from .models.vae import VecSetVAE
-from .train import TrainResult, lr_factor, state_path
+from .train import TrainingRun, TrainResult
 
 
 @dataclass(frozen=True)
@@ -185,7 +182,6 @@ def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None
                    guidance: float = 1.0, noise_level: int = 0, sampler: str = "euler",
                    seed: int = 0, progress: bool = False):
     """Scaled coarse latents (B, M, C) → the flow's trajectory (:class:`dg3dlab.flow.Trajectory`)."""
-    from .flow import SAMPLERS
     gen = torch.Generator(device=z0.device).manual_seed(seed)
     tokens = model.encode_images(images)
     start = model.source(z0, noise_level, gen)
@@ -219,10 +215,6 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
     state (optimiser, scheduler, step, history) beside it. Every random choice of step k comes
     from generators seeded by (seed, k), so ``resume`` reproduces an uninterrupted run.
     """
-    out = Path(out)
-    # Zero-initialised gates make many gradients (and Adam's second moments) denormal floats,
-    # which x86 CPUs process ~100× slower: flushing them to zero made a step 4× faster here.
-    torch.set_flush_denormal(True)
     vae = vae.to(device).eval()
     vae_id = weights_digest(vae)
     train_lp = encode_pairs(vae, data_root, "train", cfg.strategy, seed=cfg.match_seed,
@@ -232,84 +224,24 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
     torch.manual_seed(cfg.seed)
     model = build_refiner(dit_preset, cfg, vae.config.latent_channels, vae.config.n_tokens).to(device)
     model.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
-                            betas=(0.9, 0.99))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
-    dit_config = asdict(model.dit.config)
-    start, history, elapsed = 0, [], 0.0
-    spath = state_path(out)
-    if resume and spath.exists():
-        state = load_checkpoint(spath, "flow-train", map_location=device)
-        if state["train_config"] != asdict(cfg) or state["dit_config"] != dit_config \
-                or state["vae_sha256"] != vae_id:
-            raise CheckpointError(f"{spath}: was made with other settings or another VAE; "
-                                  "drop --resume or use the same ones")
-        load_state_strict(model, state["model"], spath)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        start, history, elapsed = state["step"], state["history"], state["seconds"]
-
-    def save(step: int):
-        common = {"dit_config": dit_config, "train_config": asdict(cfg), "variant": variant,
-                  "vae_sha256": vae_id, "vae_config": asdict(vae.config), "history": history,
-                  "step": step, "seconds": elapsed,
-                  "data": {"root": str(data_root), "n_train": len(train_lp),
-                           "latents": train_lp.summary()}}
-        save_checkpoint(out, {"kind": "flow", "model": model.state_dict(), **common})
-        save_checkpoint(spath, {"kind": "flow-train", "model": model.state_dict(),
-                                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                                **common})
-
-    autocast = torch.autocast("cpu" if str(device).startswith("cpu") else "cuda",
-                              dtype=torch.bfloat16, enabled=cfg.bf16)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=cfg.steps, initial=start, desc=f"train-flow {variant}", unit="step")
-    model.train()
+    run = TrainingRun(out, "flow", model, cfg,
+                      identity={"train_config": asdict(cfg), "dit_config": asdict(model.dit.config),
+                                "vae_sha256": vae_id},
+                      info={"variant": variant, "vae_config": asdict(vae.config),
+                            "data": {"root": str(data_root), "n_train": len(train_lp),
+                                     "latents": train_lp.summary()}},
+                      device=device)
+    if resume:
+        run.resume()
     scale = float(model.latent_scale)
-    t_last, running, done = time.perf_counter(), None, start
-    for step in range(start, cfg.steps):
-        rng = np.random.default_rng([cfg.seed, step])
-        gen = torch.Generator(device=device).manual_seed(int(rng.integers(2 ** 62)))
+
+    def step_loss(rng, gen):
         batch = _batch(train_lp, rng.integers(0, len(train_lp), cfg.batch_size), scale, device)
-        with autocast:
-            loss = flow_loss(model, batch, cfg, rng, gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
-        sched.step()
-        value = float(loss.detach())
-        running = value if running is None else 0.95 * running + 0.05 * value
-        now = time.perf_counter()
-        elapsed += now - t_last
-        t_last = now
-        done = step + 1
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f"{running:.4f}")
-        if done % cfg.eval_every == 0 or done == cfg.steps:
-            record = {"step": done, "seconds": round(elapsed, 1), "train_loss": running,
-                      "lr": sched.get_last_lr()[0], **latent_eval(model, held_lp, cfg, device)}
-            history.append(record)
-            if bar is not None:
-                bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
-                                      for k, v in record.items()}))
-            t_last = time.perf_counter()
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
-            save(done)
-            t_last = time.perf_counter()
-        if done == stop_after:
-            break
-    if bar is not None:
-        bar.close()
-    if start >= cfg.steps and not out.exists():
-        save(cfg.steps)
-    if cfg.steps == 0:
-        save(0)
-    atomic_write_text(out.with_suffix(".history.json"), json.dumps(history, indent=1))
-    return TrainResult(out, done if start < cfg.steps else cfg.steps, elapsed, history)
+        loss = flow_loss(model, batch, cfg, rng, gen)
+        return loss, float(loss.detach()), {}
+
+    return run.run(step_loss, lambda: latent_eval(model, held_lp, cfg, device), "train_loss",
+                   progress, stop_after, desc=f"train-flow {variant}")
 
 
 def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,

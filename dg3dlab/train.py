@@ -196,6 +196,103 @@ def state_path(weights_path: Path) -> Path:
     return weights_path.with_name(weights_path.stem + ".state.pt")
 
 
+class TrainingRun:
+    """The loop every trainer shares: AdamW + warm-up/cosine schedule, exact resume, per-step
+    generators, a smoothed loss, timing, progress, periodic evaluation and atomic checkpoints.
+
+    ``kind`` names the weights checkpoint (the state file is ``kind + "-train"``); ``identity``
+    holds what must match to resume (configs, the VAE's sha256 …) and goes into every checkpoint
+    with ``info``. ``cfg`` needs steps, lr, weight_decay, grad_clip, bf16, seed, eval_every,
+    checkpoint_every, warmup and min_lr_ratio.
+    """
+
+    def __init__(self, out: str | Path, kind: str, model: torch.nn.Module, cfg, identity: dict,
+                 info: dict, device: str = "cpu"):
+        # Denormal floats are ~100× slower on x86 CPUs; zero-initialised layers (the DiT's
+        # gates) drive Adam's second moments there: flushing made a flow step 4× faster.
+        torch.set_flush_denormal(True)
+        self.out, self.spath = Path(out), state_path(Path(out))
+        self.kind, self.model, self.cfg, self.device = kind, model, cfg, device
+        self.identity, self.info = identity, info
+        self.opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
+                                     betas=(0.9, 0.99))
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lambda s: lr_factor(s, cfg))
+        self.start, self.history, self.elapsed = 0, [], 0.0
+
+    def resume(self) -> None:
+        """Continue from the state file, if there is one and it was made with the same identity."""
+        if not self.spath.exists():
+            return
+        state = load_checkpoint(self.spath, self.kind + "-train", map_location=self.device)
+        differ = [k for k, v in self.identity.items() if state.get(k) != v]
+        if differ:
+            raise CheckpointError(f"{self.spath}: was made with other settings ({', '.join(differ)}); "
+                                  "drop --resume or use the same ones")
+        load_state_strict(self.model, state["model"], self.spath)
+        self.opt.load_state_dict(state["optimizer"])
+        self.sched.load_state_dict(state["scheduler"])
+        self.start, self.history, self.elapsed = state["step"], state["history"], state["seconds"]
+
+    def save(self, step: int) -> None:
+        common = {**self.identity, **self.info, "history": self.history, "step": step,
+                  "seconds": self.elapsed}
+        save_checkpoint(self.out, {"kind": self.kind, "model": self.model.state_dict(), **common})
+        save_checkpoint(self.spath, {"kind": self.kind + "-train", "model": self.model.state_dict(),
+                                     "optimizer": self.opt.state_dict(),
+                                     "scheduler": self.sched.state_dict(), **common})
+
+    def run(self, step_loss, evaluate, loss_name: str, progress: bool = True,
+            stop_after: int | None = None, desc: str = "train") -> TrainResult:
+        """``step_loss(rng, gen)`` → (loss to minimise, value to smooth and log as ``loss_name``,
+        dict of instant values to log); ``evaluate()`` → dict of held-out numbers."""
+        cfg, model = self.cfg, self.model
+        autocast = torch.autocast("cpu" if str(self.device).startswith("cpu") else "cuda",
+                                  dtype=torch.bfloat16, enabled=cfg.bf16)
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=cfg.steps, initial=self.start, desc=desc, unit="step")
+        model.train()
+        t_last, running, done = time.perf_counter(), None, self.start
+        for step in range(self.start, cfg.steps):
+            rng, gen = _step_generators(cfg.seed, step, self.device)
+            with autocast:
+                loss, value, instant = step_loss(rng, gen)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            self.opt.step()
+            self.sched.step()
+            running = value if running is None else 0.95 * running + 0.05 * value
+            now = time.perf_counter()
+            self.elapsed += now - t_last
+            t_last = now
+            done = step + 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix({loss_name: f"{running:.4f}", **{k: f"{v:.3f}" for k, v in instant.items()}})
+            if done % cfg.eval_every == 0 or done == cfg.steps:
+                record = {"step": done, "seconds": round(self.elapsed, 1), loss_name: running,
+                          **instant, "lr": self.sched.get_last_lr()[0], **evaluate()}
+                self.history.append(record)
+                if bar is not None:
+                    bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
+                                          for k, v in record.items()}))
+                t_last = time.perf_counter()
+            if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
+                self.save(done)
+                t_last = time.perf_counter()
+            if done == stop_after:
+                break
+        if bar is not None:
+            bar.close()
+        if self.start >= cfg.steps and (cfg.steps == 0 or not self.out.exists()):
+            self.save(cfg.steps)   # nothing left to train (or an untrained model): still write it
+        atomic_write_text(self.out.with_suffix(".history.json"), json.dumps(self.history, indent=1))
+        return TrainResult(self.out, done if self.start < cfg.steps else cfg.steps, self.elapsed,
+                           self.history)
+
+
 def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[VecSetVAE, dict]:
     """Load a VAE weights checkpoint (kind 'vae'): the model in eval mode and the payload."""
     payload = load_checkpoint(path, "vae", map_location=device)
@@ -219,91 +316,30 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
     gives exactly the numbers an uninterrupted run would have given. ``stop_after`` ends this
     run early after that many total steps (with a checkpoint) — a controlled interruption.
     """
-    out = Path(out)
     cfg = train_config
-    torch.set_flush_denormal(True)   # denormal floats are ~100× slower on x86 CPUs
     torch.manual_seed(cfg.seed)
     model = VecSetVAE(model_config).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
-                            betas=(0.9, 0.99))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
-    start, history, elapsed = 0, [], 0.0
-    spath = state_path(out)
-    if resume and spath.exists():
-        state = load_checkpoint(spath, "vae-train", map_location=device)
-        if state["model_config"] != asdict(model_config) or state["train_config"] != asdict(cfg):
-            raise CheckpointError(f"{spath}: was made with other settings; drop --resume or use the same preset/steps")
-        load_state_strict(model, state["model"], spath)
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        start, history, elapsed = state["step"], state["history"], state["seconds"]
     train_set = PairDataset(data_root, "train", limit=cfg.n_pairs)
     train_data = VAETrainingData(train_set, progress=progress)
     held_data = VAETrainingData(PairDataset(data_root, "heldout", limit=cfg.n_pairs), progress=progress)
     data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
                  "manifest_seed": train_set.manifest["seed"],
                  "config_digest": train_set.manifest["config_digest"]}
-    autocast = torch.autocast("cpu" if str(device).startswith("cpu") else "cuda",
-                              dtype=torch.bfloat16, enabled=cfg.bf16)
+    run = TrainingRun(out, "vae", model, cfg,
+                      identity={"model_config": asdict(model_config), "train_config": asdict(cfg)},
+                      info={"data": data_info, "preset": preset}, device=device)
+    if resume:
+        run.resume()
 
-    def save(step: int):
-        common = {"model_config": asdict(model_config), "train_config": asdict(cfg),
-                  "history": history, "step": step, "seconds": elapsed, "data": data_info,
-                  "preset": preset}
-        save_checkpoint(out, {"kind": "vae", "model": model.state_dict(), **common})
-        save_checkpoint(spath, {"kind": "vae-train", "model": model.state_dict(),
-                                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                                **common})
-
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=cfg.steps, initial=start, desc="train-vae", unit="step")
-    model.train()
-    t_last = time.perf_counter()
-    running = None
-    done = start
-    for step in range(start, cfg.steps):
-        rng, gen = _step_generators(cfg.seed, step, device)
+    def step_loss(rng, gen):
         batch = train_data.batch(rng, cfg.batch_size, model_config.n_points, cfg.n_sdf_queries,
                                  cfg.near_fraction, cfg.fine_fraction)
         batch = {k: v.to(device) for k, v in batch.items()}
-        with autocast:
-            loss, l1, kl, _ = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-        opt.step()
-        sched.step()
-        l1_value = float(l1.detach())
-        running = l1_value if running is None else 0.95 * running + 0.05 * l1_value
-        now = time.perf_counter()
-        elapsed += now - t_last
-        t_last = now
-        done = step + 1
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(l1=f"{running:.4f}", kl=f"{float(kl.detach()):.3f}")
-        if done % cfg.eval_every == 0 or done == cfg.steps:
-            record = {"step": done, "seconds": round(elapsed, 1), "train_sdf_l1": running,
-                      "kl": float(kl.detach()), "lr": sched.get_last_lr()[0],
-                      **evaluate_batch(model, held_data, cfg, device)}
-            history.append(record)
-            if bar is not None:
-                bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
-                                      for k, v in record.items()}))
-            t_last = time.perf_counter()
-        if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
-            save(done)
-            t_last = time.perf_counter()
-        if done == stop_after:
-            break
-    if bar is not None:
-        bar.close()
-    if start >= cfg.steps and not out.exists():
-        save(cfg.steps)
-    atomic_write_text(out.with_suffix(".history.json"), json.dumps(history, indent=1))
-    return TrainResult(out, done if start < cfg.steps else cfg.steps, elapsed, history)
+        loss, l1, kl, _ = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
+        return loss, float(l1.detach()), {"kl": float(kl.detach())}
+
+    return run.run(step_loss, lambda: evaluate_batch(model, held_data, cfg, device),
+                   "train_sdf_l1", progress, stop_after, desc="train-vae")
 
 
 def vae_presets(name: str, steps: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:
