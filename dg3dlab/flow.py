@@ -102,39 +102,47 @@ class Trajectory:
         return float((chord / steps.clamp_min(1e-12)).mean())
 
 
-def _times(steps: int, t0: float, t1: float) -> torch.Tensor:
+def _integrate(step, velocity: Velocity, z0: torch.Tensor, steps: int, t0: float, t1: float,
+               progress: bool) -> Trajectory:
+    """Run ``step(velocity, z, t, dt)`` over ``steps`` equal intervals from t0 to t1."""
     if steps < 1:
         raise ValueError("a sampler needs at least one step")
-    return torch.linspace(t0, t1, steps + 1, dtype=torch.float64)
+    times = torch.linspace(t0, t1, steps + 1, dtype=torch.float64)
+    states, z = [z0], z0
+    for i in _steps(steps, progress):
+        z = step(velocity, z, float(times[i]), float(times[i + 1] - times[i]))
+        states.append(z)
+    return Trajectory(torch.stack(states), times.to(z0.dtype))
+
+
+def _at(z: torch.Tensor, t: float) -> torch.Tensor:
+    return torch.full((z.shape[0],), t, dtype=z.dtype, device=z.device)          # (B,)
+
+
+def _euler_step(velocity: Velocity, z: torch.Tensor, t: float, dt: float) -> torch.Tensor:
+    return z + dt * velocity(z, _at(z, t))
+
+
+def _heun_step(velocity: Velocity, z: torch.Tensor, t: float, dt: float) -> torch.Tensor:
+    v0 = velocity(z, _at(z, t))
+    guess = z + dt * v0
+    return z + 0.5 * dt * (v0 + velocity(guess, _at(z, t + dt)))
 
 
 @torch.no_grad()
 def euler(velocity: Velocity, z0: torch.Tensor, steps: int, t0: float = 0.0, t1: float = 1.0,
           progress: bool = False) -> Trajectory:
-    """Integrate dz/dt = v(z, t) from t0 to t1 with ``steps`` Euler steps (the paper's sampler)."""
-    times = _times(steps, t0, t1)
-    states, z = [z0], z0
-    for i in _steps(steps, progress):
-        t, dt = float(times[i]), float(times[i + 1] - times[i])
-        z = z + dt * velocity(z, torch.full((z.shape[0],), t, dtype=z.dtype, device=z.device))
-        states.append(z)
-    return Trajectory(torch.stack(states), times.to(z0.dtype))
+    """Integrate dz/dt = v(z, t) from t0 to t1 with ``steps`` Euler steps (the paper's sampler):
+    z ← z + Δt·v(z, t)."""
+    return _integrate(_euler_step, velocity, z0, steps, t0, t1, progress)
 
 
 @torch.no_grad()
 def heun(velocity: Velocity, z0: torch.Tensor, steps: int, t0: float = 0.0, t1: float = 1.0,
          progress: bool = False) -> Trajectory:
-    """Heun's method (second order, two velocity calls per step)."""
-    times = _times(steps, t0, t1)
-    states, z = [z0], z0
-    for i in _steps(steps, progress):
-        t, dt = float(times[i]), float(times[i + 1] - times[i])
-        tt = lambda s: torch.full((z.shape[0],), s, dtype=z.dtype, device=z.device)  # noqa: E731
-        v0 = velocity(z, tt(t))
-        guess = z + dt * v0
-        z = z + 0.5 * dt * (v0 + velocity(guess, tt(t + dt)))
-        states.append(z)
-    return Trajectory(torch.stack(states), times.to(z0.dtype))
+    """Heun's method (second order, two velocity calls per step):
+    z ← z + Δt/2·(v(z, t) + v(z + Δt·v(z, t), t + Δt))."""
+    return _integrate(_heun_step, velocity, z0, steps, t0, t1, progress)
 
 
 SAMPLERS = {"euler": euler, "heun": heun}
