@@ -38,23 +38,44 @@ class VAEEvalReport:
                 "per_family": self.per_family, "failures": self.failures}
 
     def table(self) -> str:
-        lines = [f"{self.n_shapes} held-out shapes" + (f" ({self.failures} empty decodes)" if self.failures else ""),
-                 f"{'':>12s} " + " ".join(f"{k:>18s}" for k in KEYS)]
-        for name in ("vae_fine", "coarse", "vae_coarse"):
-            row = getattr(self, name)
-            lines.append(f"{name:>12s} " + " ".join(f"{row[k]:18.4f}" for k in KEYS))
-        lines.append(f"headroom = CD(VAE(fine)) / CD(coarse) = {self.headroom:.3f}")
-        return "\n".join(lines)
+        return metrics_table(self.n_shapes, self.failures,
+                             {n: getattr(self, n) for n in ("vae_fine", "coarse", "vae_coarse")},
+                             f"headroom = CD(VAE(fine)) / CD(coarse) = {self.headroom:.3f}")
 
+
+# ------------------------------------------------------------------ shared by every evaluation
 
 _WORST = {"iou": 0.0, "chamfer_l1": 0.5, "fscore": 0.0, "normal_consistency": 0.0}
 
 
-def _metrics(pred, fine, fine_inside, n_points, seed):
+def metric_row(pred, gt, gt_inside, n_points: int, seed: int) -> dict:
+    """The KEYS of ``pred`` vs ``gt`` (the worst values if ``pred`` is None: an empty decode)."""
     if pred is None:
         return dict(_WORST)
-    m = compare_meshes(pred, fine, n_points=n_points, seed=seed, gt_inside=fine_inside)
+    m = compare_meshes(pred, gt, n_points=n_points, seed=seed, gt_inside=gt_inside)
     return {k: getattr(m, k) for k in KEYS}
+
+
+def summarise(rows: dict[str, list[dict]], families: list[str]) -> tuple[dict, dict]:
+    """Per-row means over all shapes, and per family: ({row: {key: mean}}, {family: {row: …}})."""
+    def mean(rs, mask):
+        sel = [r for r, keep in zip(rs, mask) if keep]
+        return {k: float(np.mean([r[k] for r in sel])) for k in KEYS}
+
+    summary = {name: mean(rs, [True] * len(rs)) for name, rs in rows.items()}
+    per_family = {fam: {name: mean(rs, [f == fam for f in families]) for name, rs in rows.items()}
+                  for fam in sorted(set(families))}
+    return summary, per_family
+
+
+def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: str) -> str:
+    """A fixed-width table of the KEYS for each named row, with a count line and a footer."""
+    lines = [f"{n_shapes} held-out shapes" + (f" ({failures} empty decodes)" if failures else ""),
+             f"{'':>12s} " + " ".join(f"{k:>18s}" for k in KEYS)]
+    for name, row in rows.items():
+        lines.append(f"{name:>12s} " + " ".join(f"{row[k]:18.4f}" for k in KEYS))
+    lines.append(footer)
+    return "\n".join(lines)
 
 
 def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
@@ -86,20 +107,12 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
             except EmptySurfaceError:
                 recon[name] = None
                 failures += 1
-        rows["vae_fine"].append(_metrics(recon["vae_fine"], pair.fine_mesh, fine_inside, n_points, i))
-        rows["coarse"].append(_metrics(pair.coarse_mesh, pair.fine_mesh, fine_inside, n_points, i))
-        rows["vae_coarse"].append(_metrics(recon["vae_coarse"], pair.fine_mesh, fine_inside, n_points, i))
+        rows["vae_fine"].append(metric_row(recon["vae_fine"], pair.fine_mesh, fine_inside, n_points, i))
+        rows["coarse"].append(metric_row(pair.coarse_mesh, pair.fine_mesh, fine_inside, n_points, i))
+        rows["vae_coarse"].append(metric_row(recon["vae_coarse"], pair.fine_mesh, fine_inside, n_points, i))
         families.append(pair.family)
 
-    def mean(rs, mask=None):
-        sel = [r for r, keep in zip(rs, mask if mask is not None else [True] * len(rs)) if keep]
-        return {k: float(np.mean([r[k] for r in sel])) for k in KEYS}
-
-    summary = {name: mean(rs) for name, rs in rows.items()}
-    per_family = {}
-    for fam in sorted(set(families)):
-        mask = [f == fam for f in families]
-        per_family[fam] = {name: mean(rs, mask) for name, rs in rows.items()}
+    summary, per_family = summarise(rows, families)
     headroom = summary["vae_fine"]["chamfer_l1"] / max(summary["coarse"]["chamfer_l1"], 1e-12)
     return VAEEvalReport(n, summary["vae_fine"], summary["coarse"], summary["vae_coarse"],
                          float(headroom), per_family, failures)

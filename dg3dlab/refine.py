@@ -12,7 +12,7 @@ the coarse shape shows. Pass ``image=`` to use a real prompt.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 import torch
@@ -26,11 +26,11 @@ from .geometry.grid import EmptySurfaceError
 from .geometry.io import normalize_mesh
 from .geometry.sampling import sample_surface
 from .geometry.sdf import MeshSDF
-from .metrics import DEFAULT_METRIC_POINTS, compare_meshes
+from .evaluate import metric_row, metrics_table, summarise
+from .metrics import DEFAULT_METRIC_POINTS
 from .models.vae import VecSetVAE
 from .refiner import Refiner, sample_latents
 
-KEYS = ("iou", "chamfer_l1", "fscore", "normal_consistency")
 
 
 @dataclass(frozen=True)
@@ -146,17 +146,10 @@ class FlowEvalReport:
                 "failures": self.failures, "settings": self.settings}
 
     def table(self) -> str:
-        lines = [f"{self.n_shapes} held-out shapes" + (f" ({self.failures} empty decodes)" if self.failures else ""),
-                 f"{'':>12s} " + " ".join(f"{k:>18s}" for k in KEYS)]
-        for name in ("refined", "coarse", "vae_coarse"):
-            row = getattr(self, name)
-            lines.append(f"{name:>12s} " + " ".join(f"{row[k]:18.4f}" for k in KEYS))
         ratio = self.refined["chamfer_l1"] / max(self.coarse["chamfer_l1"], 1e-12)
-        lines.append(f"CD(refined) / CD(coarse) = {ratio:.3f}")
-        return "\n".join(lines)
-
-
-_WORST = {"iou": 0.0, "chamfer_l1": 0.5, "fscore": 0.0, "normal_consistency": 0.0}
+        return metrics_table(self.n_shapes, self.failures,
+                             {n: getattr(self, n) for n in ("refined", "coarse", "vae_coarse")},
+                             f"CD(refined) / CD(coarse) = {ratio:.3f}")
 
 
 def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "heldout",
@@ -182,7 +175,7 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
         pair = dataset[i]
         inside = MeshSDF(pair.fine_mesh).inside
         image = pair.image if refiner.uses_image else None
-        s = RefineSettings(**{**settings.__dict__, "seed": pair.index})
+        s = replace(settings, seed=pair.index)
         traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, s)
         meshes = {}
         for name, z in (("refined", traj.final), ("vae_coarse", traj.states[0])):
@@ -194,20 +187,9 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
                 failures += 1
         meshes["coarse"] = pair.coarse_mesh
         for name, m in meshes.items():
-            if m is None:
-                rows[name].append(dict(_WORST))
-                continue
-            r = compare_meshes(m, pair.fine_mesh, n_points=n_points, seed=i, gt_inside=inside)
-            rows[name].append({k: getattr(r, k) for k in KEYS})
+            rows[name].append(metric_row(m, pair.fine_mesh, inside, n_points, i))
         families.append(pair.family)
 
-    def mean(rs, mask):
-        sel = [r for r, keep in zip(rs, mask) if keep]
-        return {k: float(np.mean([r[k] for r in sel])) for k in KEYS}
-
-    every = [True] * n
-    summary = {name: mean(rs, every) for name, rs in rows.items()}
-    per_family = {fam: {name: mean(rs, [f == fam for f in families]) for name, rs in rows.items()}
-                  for fam in sorted(set(families))}
+    summary, per_family = summarise(rows, families)
     return FlowEvalReport(n, summary["refined"], summary["coarse"], summary["vae_coarse"],
-                          per_family, failures, dict(settings.__dict__))
+                          per_family, failures, asdict(settings))
