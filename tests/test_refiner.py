@@ -164,3 +164,29 @@ def test_refine_cli_round_trip_and_bad_input(flow, smoke_vae, tmp_path, capsys):
     rc = main(["refine", str(src), "-o", str(tmp_path / "x.xyz"), "--ckpt", str(flow.checkpoint),
                "--vae", str(vae_path)])
     assert rc == 2
+
+
+def test_train_flow_and_eval_flow_cli(smoke_vae, smoke_pairs, tmp_path, capsys):
+    """The commands the issue promises: train-flow writes a checkpoint + manifest; eval-flow --json
+    prints one object with n_shapes, refined, coarse and vae_coarse."""
+    import json
+
+    _, vae_path = smoke_vae
+    out = tmp_path / "cli_flow.pt"
+    rc = main(["train-flow", "--preset", "smoke", "--variant", "no-tm", "--steps", "2", "--out", str(out),
+               "--vae", str(vae_path), "--data", str(smoke_pairs), "--quiet"])
+    assert rc == 0 and out.exists()
+    manifest = json.loads(out.with_suffix(".manifest.json").read_text())
+    assert manifest["variant"] == "no-tm" and manifest["steps"] == 2 and manifest["command"].startswith("dg3dlab train-flow")
+    capsys.readouterr()
+    rc = main(["eval-flow", "--ckpt", str(out), "--vae", str(vae_path), "--data", str(smoke_pairs),
+               "--json", "--max-shapes", "1", "--points", "1000", "--resolution", "24", "--steps", "2"])
+    assert rc == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["n_shapes"] == 1
+    for row in ("refined", "coarse", "vae_coarse"):
+        assert set(report[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency"}
+    rc = main(["eval-flow", "--ckpt", str(tmp_path / "missing.pt"), "--vae", str(vae_path),
+               "--data", str(smoke_pairs), "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "checkpoint not found" in err and len(err.strip().splitlines()) == 1
