@@ -190,3 +190,26 @@ def test_train_flow_and_eval_flow_cli(smoke_vae, smoke_pairs, tmp_path, capsys):
                "--data", str(smoke_pairs), "--json"])
     err = capsys.readouterr().err
     assert rc == 2 and "checkpoint not found" in err and len(err.strip().splitlines()) == 1
+
+
+def test_refine_demo_writes_meshes_picture_and_metrics(flow, smoke_vae, tmp_path):
+    """`make demo`'s refinement part, on two shipped samples with the smoke models."""
+    import json
+    import shutil
+
+    from dg3dlab.data.samples import list_samples
+    from dg3dlab.viz.demo import run_refine_demo
+
+    samples = tmp_path / "samples"
+    samples.mkdir()
+    for s in list_samples()[:2]:
+        for f in (s.fine, s.coarse, s.prompt):
+            shutil.copy(f, samples / f.name)
+    result = run_refine_demo(samples, tmp_path / "out", flow.checkpoint, smoke_vae[1], n_points=1000)
+    assert result.picture.exists() and len(result.rows) == 2
+    saved = json.loads(result.metrics_path.read_text())
+    for row in saved["rows"]:
+        assert (tmp_path / "out" / f"refined_{row['family']}.ply").exists()
+        assert set(row["refined"]) == set(row["coarse"]) == {"chamfer_l1", "fscore", "iou",
+                                                             "normal_consistency"}
+    assert "refined" in result.summary()
