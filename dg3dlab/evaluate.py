@@ -19,7 +19,9 @@ from .geometry.sdf import MeshSDF
 from .metrics import DEFAULT_METRIC_POINTS, compare_meshes
 from .models.vae import VecSetVAE
 
-KEYS = ("iou", "chamfer_l1", "fscore", "normal_consistency")
+KEYS = ("iou", "chamfer_l1", "chamfer_l2", "fscore", "fscore_02", "normal_consistency")
+LABELS = {"iou": "IoU", "chamfer_l1": "CD-L1", "chamfer_l2": "CD-L2", "fscore": "F@0.01",
+          "fscore_02": "F@0.02", "normal_consistency": "NC"}
 
 
 @dataclass
@@ -45,7 +47,8 @@ class VAEEvalReport:
 
 # ------------------------------------------------------------------ shared by every evaluation
 
-_WORST = {"iou": 0.0, "chamfer_l1": 0.5, "fscore": 0.0, "normal_consistency": 0.0}
+_WORST = {"iou": 0.0, "chamfer_l1": 0.5, "chamfer_l2": 0.25, "fscore": 0.0, "fscore_02": 0.0,
+          "normal_consistency": 0.0}
 
 
 def metric_row(pred, gt, gt_inside, n_points: int, seed: int) -> dict:
@@ -71,9 +74,10 @@ def summarise(rows: dict[str, list[dict]], families: list[str]) -> tuple[dict, d
 def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: str) -> str:
     """A fixed-width table of the KEYS for each named row, with a count line and a footer."""
     lines = [f"{n_shapes} held-out shapes" + (f" ({failures} empty decodes)" if failures else ""),
-             f"{'':>12s} " + " ".join(f"{k:>18s}" for k in KEYS)]
+             f"{'':>12s} " + " ".join(f"{LABELS[k]:>9s}" for k in KEYS)]
     for name, row in rows.items():
-        lines.append(f"{name:>12s} " + " ".join(f"{row[k]:18.4f}" for k in KEYS))
+        lines.append(f"{name:>12s} " + " ".join(f"{row[k]:9.4f}" if k in row else f"{'-':>9s}"
+                                                for k in KEYS))
     lines.append(footer)
     return "\n".join(lines)
 

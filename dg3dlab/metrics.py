@@ -5,7 +5,7 @@ Shapes live in the unit box [-0.5, 0.5]³ (DESIGN.md §7):
 - Chamfer-L1 = ½ (mean d(gt→pred) + mean d(pred→gt)) on 100 k surface samples each,
   Chamfer-L2 likewise with squared distances;
 - F-score at τ (default 0.01, 1 % of the box side) = harmonic mean of precision (pred points
-  within τ of gt) and recall (gt points within τ of pred);
+  within τ of gt) and recall (gt points within τ of pred); ``fscore_02`` is the same at τ = 0.02;
 - normal consistency = ½ (mean |n·n'| both ways) with n' the normal of the nearest point;
 - volumetric IoU on 100 k uniform points in the box padded by 0.05.
 
@@ -26,6 +26,7 @@ from .geometry.sdf import MeshSDF
 
 DEFAULT_METRIC_POINTS = 100_000
 IOU_BOUND = 0.55
+WIDE_TAU = 0.02
 
 
 @dataclass
@@ -35,6 +36,7 @@ class MeshMetrics:
     chamfer_l1: float
     chamfer_l2: float
     fscore: float
+    fscore_02: float
     precision: float
     recall: float
     normal_consistency: float
@@ -45,20 +47,27 @@ class MeshMetrics:
         return asdict(self)
 
 
-def point_metrics(pred_points: np.ndarray, pred_normals: np.ndarray, gt_points: np.ndarray,
-                  gt_normals: np.ndarray, tau: float = 0.01) -> dict[str, float]:
-    """Chamfer-L1/L2, F-score@τ, precision, recall, normal consistency of two oriented clouds."""
-    d_pred_to_gt, i_pred_to_gt = cKDTree(gt_points).query(pred_points, workers=-1)
-    d_gt_to_pred, i_gt_to_pred = cKDTree(pred_points).query(gt_points, workers=-1)
+def fscore_at(d_pred_to_gt: np.ndarray, d_gt_to_pred: np.ndarray, tau: float) -> tuple[float, float, float]:
+    """(F-score, precision, recall) at threshold τ from the two nearest-neighbour distance arrays."""
     precision = float((d_pred_to_gt < tau).mean())
     recall = float((d_gt_to_pred < tau).mean())
     fscore = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return fscore, precision, recall
+
+
+def point_metrics(pred_points: np.ndarray, pred_normals: np.ndarray, gt_points: np.ndarray,
+                  gt_normals: np.ndarray, tau: float = 0.01) -> dict[str, float]:
+    """Chamfer-L1/L2, F-score@τ (and @0.02), precision, recall, normal consistency of two oriented clouds."""
+    d_pred_to_gt, i_pred_to_gt = cKDTree(gt_points).query(pred_points, workers=-1)
+    d_gt_to_pred, i_gt_to_pred = cKDTree(pred_points).query(gt_points, workers=-1)
+    fscore, precision, recall = fscore_at(d_pred_to_gt, d_gt_to_pred, tau)
     nc_pred = np.abs((pred_normals * gt_normals[i_pred_to_gt]).sum(1)).mean()
     nc_gt = np.abs((gt_normals * pred_normals[i_gt_to_pred]).sum(1)).mean()
     return {
         "chamfer_l1": float(0.5 * (d_pred_to_gt.mean() + d_gt_to_pred.mean())),
         "chamfer_l2": float(0.5 * ((d_pred_to_gt ** 2).mean() + (d_gt_to_pred ** 2).mean())),
         "fscore": float(fscore),
+        "fscore_02": fscore_at(d_pred_to_gt, d_gt_to_pred, WIDE_TAU)[0],
         "precision": precision,
         "recall": recall,
         "normal_consistency": float(0.5 * (nc_pred + nc_gt)),

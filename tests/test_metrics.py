@@ -41,3 +41,20 @@ def test_volume_iou_of_half_overlapping_boxes():
     a = lambda p: (np.abs(p) < 0.25).all(1)                          # noqa: E731
     b = lambda p: (np.abs(p - [0.25, 0, 0]) < 0.25).all(1)           # noqa: E731
     assert volume_iou(a, b, n=200_000) == pytest.approx(1 / 3, abs=0.01)
+
+
+def test_wide_fscore_matches_brute_force_and_orders_with_tau():
+    rng = np.random.default_rng(1)
+    a, b = rng.random((200, 3)) * 0.1, rng.random((180, 3)) * 0.1
+    n = np.tile([0.0, 0.0, 1.0], (200, 1)); nb = np.tile([0.0, 0.0, 1.0], (180, 1))
+    m = point_metrics(a, n, b, nb, tau=0.01)
+    dab, _ = brute_nn(a, b)
+    dba, _ = brute_nn(b, a)
+    p, r = (dab < 0.02).mean(), (dba < 0.02).mean()
+    assert m["fscore_02"] == pytest.approx(2 * p * r / (p + r))
+    assert m["fscore_02"] >= m["fscore"]
+    # concentric spheres 0.015 apart: no point within 0.01, every point within 0.02
+    big, small = trimesh.creation.icosphere(5, radius=0.315), trimesh.creation.icosphere(5, radius=0.3)
+    c = compare_meshes(big, small, n_points=20000)
+    assert c.fscore < 0.05 and c.fscore_02 > 0.95
+    assert c.chamfer_l2 == pytest.approx(0.015 ** 2, rel=0.15)
