@@ -250,6 +250,60 @@ def cmd_eval_flow(args) -> int:
     return 0
 
 
+def _smoke_setup(folder: Path, quiet: bool) -> tuple[Path, Path]:
+    """Smoke pairs + a smoke VAE trained on them, inside ``folder`` (reused when present)."""
+    from .config import pair_preset
+    from .data.pairs import generate_pairs
+    from .train import train_vae, vae_presets
+
+    pairs, vae = folder / "pairs", folder / "vae.pt"
+    if not (pairs / "manifest.json").exists():
+        generate_pairs(pairs, 6, seed=0, config=pair_preset("smoke"), progress=not quiet)
+    if not vae.exists():
+        model_cfg, train_cfg = vae_presets("smoke")
+        train_vae(vae, model_cfg, train_cfg, pairs, progress=not quiet, preset="smoke")
+    return pairs, vae
+
+
+def cmd_ablate(args) -> int:
+    import time
+
+    from ._atomic import atomic_write_text
+    from ._provenance import git_commit, machine
+    from .ablation import ABLATION_PRESETS, ROWS, run_ablation
+    from .errors import UsageError
+    from .train import build_vae_from_checkpoint
+
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows else list(ROWS)
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)}")
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    if args.preset == "smoke" and args.vae is None:
+        # The smoke suite is self-contained: tiny pairs and a tiny VAE made on the spot.
+        root, vae_ckpt = _smoke_setup(out / "setup", args.quiet)
+        vae, _ = build_vae_from_checkpoint(vae_ckpt, device=args.device)
+    else:
+        vae, vae_payload, vae_ckpt = _load_vae(args.vae, args.device)
+        tc = vae_payload["train_config"]
+        root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data,
+                          args.workers, args.quiet)
+    summary = run_ablation(out, vae, root, ABLATION_PRESETS[args.preset], list(range(args.seeds)),
+                           rows, features="inception" if args.inception else "hog",
+                           inception=args.inception, device=args.device, progress=not args.quiet,
+                           preset=args.preset)
+    manifest = {"command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
+                "commit": git_commit(), "preset": args.preset, "seeds": args.seeds, "rows": rows,
+                "vae": str(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": str(root),
+                "device": args.device, "seconds_this_call": round(time.perf_counter() - t0, 1),
+                "machine": machine()}
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1))
+    print((out / "ablation.md").read_text())
+    print(f"{out}: ablation.json, ablation.csv, ablation.md, bars.png, curves.png")
+    return 0
+
+
 def cmd_refine(args) -> int:
     from .errors import UnsupportedFormatError
     from .geometry.io import load_mesh, save_mesh
@@ -425,6 +479,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     refine_options(s)
     s.set_defaults(func=cmd_eval_flow)
+
+    from .ablation import ABLATION_PRESETS
+    s = sub.add_parser("ablate", help="the paper's ablation table (Table 2) at classroom scale")
+    s.add_argument("--preset", choices=tuple(ABLATION_PRESETS), default="classroom")
+    s.add_argument("--seeds", type=_positive_int, default=1, help="seeds 0 … K-1 per trained row")
+    s.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
+    s.add_argument("--rows", default=None, help="comma-separated subset of the rows (default: all)")
+    s.add_argument("--vae", default=None,
+                   help="VAE checkpoint (default: the shipped one; smoke: a tiny one made on the spot)")
+    s.add_argument("--data", default=None, help="pair folder (default: the VAE's)")
+    s.add_argument("--inception", default=None,
+                   help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_ablate)
 
     s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")

@@ -69,3 +69,7 @@ class CheckpointError(Dg3dError):
 
 class DataError(Dg3dError):
     """A dataset / cache entry is missing or corrupt."""
+
+
+class UsageError(Dg3dError):
+    """A command-line request that cannot be met as given (e.g. an unknown row name)."""

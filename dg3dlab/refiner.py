@@ -208,12 +208,14 @@ def latent_eval(model: Refiner, lp: LatentPairs, cfg: FlowTrainConfig, device) -
 def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: FlowTrainConfig,
                dit_preset: str | DiTConfig = "classroom", variant: str = "full",
                resume: bool = False, device: str = "cpu", progress: bool = True,
-               stop_after: int | None = None) -> TrainResult:
+               stop_after: int | None = None, extra_eval=None) -> TrainResult:
     """Train the flow of ``variant`` on latent pairs of ``data_root`` encoded by ``vae``.
 
     Checkpoints (weights + configs + latent scale + VAE sha256) go to ``out``; the resumable
     state (optimiser, scheduler, step, history) beside it. Every random choice of step k comes
     from generators seeded by (seed, k), so ``resume`` reproduces an uninterrupted run.
+    ``extra_eval(model)`` → dict adds numbers to every periodic evaluation (the ablation's
+    Chamfer curve).
     """
     vae = vae.to(device).eval()
     vae_id = weights_digest(vae)
@@ -240,8 +242,11 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
         loss = flow_loss(model, batch, cfg, rng, gen)
         return loss, float(loss.detach()), {}
 
-    return run.run(step_loss, lambda: latent_eval(model, held_lp, cfg, device), "train_loss",
-                   progress, stop_after, desc=f"train-flow {variant}")
+    def evaluate():
+        return {**latent_eval(model, held_lp, cfg, device), **(extra_eval(model) if extra_eval else {})}
+
+    return run.run(step_loss, evaluate, "train_loss", progress, stop_after,
+                   desc=f"train-flow {variant}")
 
 
 def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,

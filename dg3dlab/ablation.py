@@ -1,0 +1,284 @@
+"""The paper's ablation study (Table 2), re-run at classroom scale by one command.
+
+Every row uses the same VAE, the same pairs, the same held-out shapes and (for trained rows)
+the same training budget; each trained row × seed is one :func:`dg3dlab.refiner.train_flow`
+run whose periodic evaluation also decodes a few held-out shapes, giving Chamfer-vs-step
+convergence curves. Rows:
+
+==============  ===================================================================================
+``coarse``      the coarse input itself (no model)
+``no-train``    the full method's network, untrained (zero-initialised output: the flow is the
+                identity, so this is VAE(coarse) reached through the sampler)
+``full`` …      every variant of :data:`dg3dlab.refiner.VARIANTS` (``no-tm``, ``no-image``,
+                ``no-noise-aug``, ``cross-attn``, ``sort``, and the extra ``ot``)
+==============  ===================================================================================
+
+Layout of the output folder (a finished row × seed is reused, a half-trained one resumes)::
+
+    DIR/manifest.json            command, commit, config, VAE sha256, seconds, machine
+    DIR/runs/<row>-s<seed>/      refiner checkpoint + training state + result.json
+    DIR/ablation.{json,csv,md}   the table (see :mod:`dg3dlab.viz.ablation_report`)
+    DIR/bars.png, DIR/curves.png
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from ._atomic import atomic_write_text
+from .autoencoding import decode_mesh
+from .checkpoint import weights_digest
+from .data.pairs import PairDataset
+from .errors import CheckpointError, DataError
+from .evaluate import KEYS, metric_row
+from .frechet import MultiViewFeatures, feature_extractor, multiview_fd
+from .geometry.grid import EmptySurfaceError
+from .geometry.sampling import sample_surface
+from .latents import encode_pairs
+from .metrics import point_metrics
+from .models.vae import VecSetVAE
+from .refine import RefineSettings, refine_latent
+from .refiner import FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, train_flow, variant_config
+
+ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
+TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
+
+# Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
+PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
+             "cross-attn": 23.92, "sort": 20.58, "no-train": 24.22, "full": 19.32}
+
+
+@dataclass(frozen=True)
+class AblationConfig:
+    """One budget for every row.
+
+    steps/batch_size: flow training of each trained row × seed (base: ``flow_preset``)
+    eval_shapes, resolution, n_points: the final held-out evaluation (64³ narrow-band decode)
+    curve_*: the cheap Chamfer-L1 evaluation every ``curve_every`` steps on the first shapes
+    fd_*: renders of the image metric (the paper's 20 views at 299²)
+    improvement: the fixed quality of the efficiency measure, CD ≤ (1 − improvement) · CD(coarse)
+    """
+
+    flow_preset: str = "classroom"
+    dit_preset: str = "classroom"
+    steps: int = 500
+    batch_size: int = 8
+    eval_shapes: int = 12
+    resolution: int = 64
+    n_points: int = 100_000
+    sampler_steps: int = 10
+    curve_every: int = 100
+    curve_shapes: int = 4
+    curve_resolution: int = 40
+    curve_points: int = 20_000
+    fd_resolution: int = 299
+    fd_views: int = 20
+    improvement: float = 0.1
+
+
+ABLATION_PRESETS = {
+    "smoke": AblationConfig(flow_preset="smoke", dit_preset="smoke", steps=12, batch_size=4,
+                            eval_shapes=2, resolution=32, n_points=5000, sampler_steps=2,
+                            curve_every=6, curve_shapes=1, curve_resolution=24, curve_points=2000,
+                            fd_resolution=64, fd_views=20),
+    "classroom": AblationConfig(),
+}
+
+
+# ------------------------------------------------------------------ the shared held-out set
+
+class HeldOutSet:
+    """The first ``eval_shapes`` held-out pairs, with what every row is compared against."""
+
+    def __init__(self, data_root, cfg: AblationConfig, extractor):
+        ds = PairDataset(data_root, "heldout")
+        if len(ds) == 0:
+            raise DataError(f"{data_root}: no held-out pairs to evaluate on")
+        self.cfg, self.extractor = cfg, extractor
+        self.pairs = [ds[i] for i in range(min(cfg.eval_shapes, len(ds)))]
+        self._fine_features = None
+        self._insides = None
+        self.curve_pairs = self.pairs[:cfg.curve_shapes]
+        self.curve_fine = [sample_surface(p.fine_mesh, cfg.curve_points, seed=1) for p in self.curve_pairs]
+        self.curve_coarse_cd = float(np.mean([self._curve_cd(p.coarse_mesh, f)
+                                              for p, f in zip(self.curve_pairs, self.curve_fine)]))
+
+    @property
+    def fine_features(self) -> MultiViewFeatures:
+        if self._fine_features is None:
+            self._fine_features = self._features([p.fine_mesh for p in self.pairs])
+        return self._fine_features
+
+    def _features(self, meshes) -> MultiViewFeatures:
+        return MultiViewFeatures.of(meshes, self.extractor, self.cfg.fd_resolution, self.cfg.fd_views)
+
+    def _curve_cd(self, mesh, fine) -> float:
+        if mesh is None:
+            return 0.5
+        s = sample_surface(mesh, self.cfg.curve_points, seed=0)
+        return point_metrics(s.points, s.normals, fine.points, fine.normals)["chamfer_l1"]
+
+    def evaluate(self, meshes: list) -> dict:
+        """Per-shape metric rows + FD of the row's meshes (None = empty decode) vs the fine ones."""
+        if self._insides is None:
+            from .geometry.sdf import MeshSDF
+            self._insides = [MeshSDF(p.fine_mesh).inside for p in self.pairs]
+        rows = [metric_row(m, p.fine_mesh, inside, self.cfg.n_points, i)
+                for i, (m, p, inside) in enumerate(zip(meshes, self.pairs, self._insides))]
+        # An empty decode renders as background only: it must count, not vanish from the set.
+        safe = [m if m is not None else trimesh.Trimesh() for m in meshes]
+        fd = multiview_fd(self._features(safe), self.fine_features)
+        means = {k: float(np.mean([r[k] for r in rows])) for k in KEYS}
+        return {**means, "fd": fd.mean, "failures": sum(m is None for m in meshes),
+                "per_shape": rows, "fd_per_view": fd.per_view}
+
+    def curve_point(self, refiner: Refiner, vae: VecSetVAE, steps: int) -> float:
+        """Mean Chamfer-L1 of the refined curve shapes (cheap decode)."""
+        was_training = refiner.training
+        refiner.eval()
+        cds = []
+        for p, fine in zip(self.curve_pairs, self.curve_fine):
+            cds.append(self._curve_cd(refined_mesh(refiner, vae, p, steps, self.cfg.curve_resolution),
+                                      fine))
+        refiner.train(was_training)
+        return float(np.mean(cds))
+
+
+def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution: int):
+    """One held-out pair through the user's path (coarse surface → flow → decode); None if empty."""
+    settings = RefineSettings(steps=steps, resolution=resolution, seed=pair.index)
+    image = pair.image if refiner.uses_image else None
+    traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, settings)
+    try:
+        return decode_mesh(vae, traj.final / refiner.latent_scale, resolution, anchors,
+                           settings.narrow_band)
+    except EmptySurfaceError:
+        return None
+
+
+# ------------------------------------------------------------------ one row × seed
+
+def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
+    base = replace(FLOW_TRAIN_PRESETS[cfg.flow_preset], steps=cfg.steps, batch_size=cfg.batch_size,
+                   eval_every=cfg.curve_every, checkpoint_every=cfg.curve_every,
+                   eval_shapes=min(8, cfg.eval_shapes), seed=seed)
+    return variant_config(base, "full" if row == "no-train" else row)
+
+
+def run_row(row: str, seed: int, cfg: AblationConfig, vae: VecSetVAE, data_root, held: HeldOutSet,
+            folder: Path, device: str = "cpu", progress: bool = True) -> dict:
+    """Train (if the row trains) and evaluate one row × seed; the result dict of result.json."""
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    curve, train_seconds = [], 0.0
+    if row == "coarse":
+        metrics = held.evaluate([p.coarse_mesh for p in held.pairs])
+    else:
+        fcfg = _row_flow_config(cfg, row, seed)
+        if row == "no-train":
+            refiner = untrained_refiner(cfg, fcfg, vae, data_root, device, progress)
+        else:
+            start = untrained_refiner(cfg, fcfg, vae, data_root, device, progress)
+            curve = [{"step": 0, "chamfer_l1": held.curve_point(start, vae, cfg.sampler_steps)}]
+            refiner = _train_row(row, fcfg, cfg, vae, data_root, held, folder, device, progress)
+            history = json.loads((folder / "refiner.history.json").read_text())
+            curve += [{"step": h["step"], "chamfer_l1": h["curve_chamfer_l1"]} for h in history]
+            train_seconds = history[-1]["seconds"] if history else 0.0
+        refiner.eval()
+        meshes = [refined_mesh(refiner, vae, p, cfg.sampler_steps, cfg.resolution) for p in held.pairs]
+        metrics = held.evaluate(meshes)
+    return {"row": row, "seed": seed, "metrics": metrics, "curve": curve,
+            "train_seconds": train_seconds, "seconds": time.perf_counter() - t0,
+            "curve_coarse_chamfer_l1": held.curve_coarse_cd}
+
+
+def untrained_refiner(cfg: AblationConfig, fcfg, vae: VecSetVAE, data_root, device: str,
+                      progress: bool) -> Refiner:
+    """The network :func:`train_flow` starts from for ``fcfg`` (same seed, same latent scale)."""
+    train_lp = encode_pairs(vae, data_root, "train", fcfg.strategy, seed=fcfg.match_seed,
+                            progress=progress)
+    torch.manual_seed(fcfg.seed)
+    refiner = build_refiner(cfg.dit_preset, fcfg, vae.config.latent_channels,
+                            vae.config.n_tokens).to(device)
+    refiner.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
+    return refiner.eval()
+
+
+def _train_row(row, fcfg, cfg, vae, data_root, held, folder, device, progress) -> Refiner:
+    from .refiner import build_refiner_from_checkpoint
+
+    ckpt = folder / "refiner.pt"
+    try:
+        train_flow(ckpt, vae, data_root, fcfg, dit_preset=cfg.dit_preset, variant=row, resume=True,
+                   device=device, progress=progress,
+                   extra_eval=lambda model: {"curve_chamfer_l1": held.curve_point(model, vae,
+                                                                                cfg.sampler_steps)})
+    except CheckpointError as exc:
+        raise CheckpointError(f"{folder}: a run with other settings is half-done here ({exc}); "
+                              "use another output folder") from None
+    refiner, _ = build_refiner_from_checkpoint(ckpt, vae, device=device)
+    return refiner
+
+
+# ------------------------------------------------------------------ the suite
+
+def _identity(cfg: AblationConfig, vae: VecSetVAE, data_root, feature_label: str) -> dict:
+    return {"config": asdict(cfg), "vae_sha256": weights_digest(vae),
+            "data": str(Path(data_root).resolve()), "features": feature_label}
+
+
+def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: list[int],
+                 rows: list[str] = list(ROWS), features: str = "hog", inception=None,
+                 device: str = "cpu", progress: bool = True, preset: str | None = None,
+                 on_result=None) -> dict:
+    """Run (or resume) every row × seed and write the report; returns the ablation.json dict.
+
+    A row × seed whose ``result.json`` exists with the same identity is reused. ``on_result``
+    (row, seed) is called after each new result — e.g. to stop a run half-way in a test.
+    """
+    from .viz.ablation_report import write_report
+
+    unknown = [r for r in rows if r not in ROWS]
+    if unknown:
+        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    extractor = feature_extractor(features, inception, device)
+    vae = vae.to(device).eval()
+    identity = _identity(cfg, vae, data_root, extractor.label)
+    held = HeldOutSet(data_root, cfg, extractor)
+    results = {}
+    items = [(r, s) for r in rows for s in seeds]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(items, desc="ablate", unit="run")
+    for row, seed in items:
+        folder = out / "runs" / f"{row}-s{seed}"
+        path = folder / "result.json"
+        result = None
+        if path.exists():
+            stored = json.loads(path.read_text())
+            if stored.get("identity") == identity:
+                result = stored
+        if result is None:
+            if bar is not None:
+                bar.set_postfix_str(f"{row} seed {seed}")
+            result = {**run_row(row, seed, cfg, vae, data_root, held, folder, device, progress),
+                      "identity": identity}
+            atomic_write_text(path, json.dumps(result, indent=1))
+            if on_result is not None:
+                on_result(row, seed)
+        results[(row, seed)] = result
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return write_report(out, results, rows, seeds, cfg, identity, preset)

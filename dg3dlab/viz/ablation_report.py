@@ -1,0 +1,198 @@
+"""The ablation's report: ablation.json / .csv / .md beside bar and convergence plots.
+
+Numbers across seeds: mean, sample standard deviation (0 for one seed) and every seed's value.
+The efficiency measure: for each trained row and seed, the first evaluated step whose curve
+Chamfer-L1 reaches (1 − improvement) · CD(coarse) on the curve shapes (None: not within the
+budget); the report gives the ``cross-attn`` / ``full`` and ``no-tm`` / ``full`` ratios.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_path, atomic_write_text
+from ..evaluate import KEYS, LABELS
+
+METRICS = KEYS + ("fd",)
+LOWER_IS_BETTER = {"chamfer_l1", "chamfer_l2", "fd"}
+
+
+def _stats(values: list[float]) -> dict:
+    v = np.asarray(values, float)
+    return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+            "per_seed": [float(x) for x in v]}
+
+
+def steps_to_target(curve: list[dict], target: float) -> int | None:
+    for point in curve:
+        if point["chamfer_l1"] <= target:
+            return int(point["step"])
+    return None
+
+
+def _mean_curve(curves: list[list[dict]]) -> list[dict]:
+    if not curves or not curves[0]:
+        return []
+    steps = [p["step"] for p in curves[0]]
+    out = []
+    for i, step in enumerate(steps):
+        vals = [c[i]["chamfer_l1"] for c in curves if i < len(c)]
+        out.append({"step": step, "chamfer_l1": float(np.mean(vals)),
+                    "min": float(np.min(vals)), "max": float(np.max(vals))})
+    return out
+
+
+def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
+                       preset: str | None) -> dict:
+    from ..ablation import PAPER_FID
+
+    any_result = next(iter(results.values()))
+    target = (1 - cfg.improvement) * any_result["curve_coarse_chamfer_l1"]
+    out_rows = []
+    for row in rows:
+        rs = [results[(row, s)] for s in seeds]
+        hits = [steps_to_target(r["curve"], target) for r in rs] if rs[0]["curve"] else []
+        out_rows.append({
+            "name": row, "seeds": list(seeds),
+            "metrics": {k: _stats([r["metrics"][k] for r in rs]) for k in METRICS},
+            "failures": int(sum(r["metrics"]["failures"] for r in rs)),
+            "curve": _mean_curve([r["curve"] for r in rs]),
+            "train_seconds": float(np.mean([r["train_seconds"] for r in rs])),
+            "seconds": float(np.mean([r["seconds"] for r in rs])),
+            "steps_to_target": hits,
+            "paper_fid": PAPER_FID.get(row),
+        })
+    by_name = {r["name"]: r for r in out_rows}
+
+    def mean_hits(name):
+        hits = by_name.get(name, {}).get("steps_to_target") or []
+        return float(np.mean(hits)) if hits and all(h is not None for h in hits) else None
+
+    ratios = {}
+    for other in ("cross-attn", "no-tm"):
+        a, b = mean_hits(other), mean_hits("full")
+        ratios[f"{other}/full"] = a / b if a is not None and b else None
+    return {"preset": preset, "config": identity["config"], "vae_sha256": identity["vae_sha256"],
+            "data": identity["data"], "fd_label": identity["features"], "seeds": list(seeds),
+            "rows": out_rows,
+            "efficiency": {"target_chamfer_l1": target, "improvement": cfg.improvement,
+                           "curve_coarse_chamfer_l1": any_result["curve_coarse_chamfer_l1"],
+                           "mean_steps_to_target": {r["name"]: mean_hits(r["name"]) for r in out_rows
+                                                    if r["steps_to_target"]},
+                           "ratios": ratios}}
+
+
+def _fmt(stat: dict, digits: int) -> str:
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def markdown_table(summary: dict) -> str:
+    fd = summary["fd_label"]
+    digits = {"chamfer_l1": 4, "chamfer_l2": 5, "fd": 2}
+    head = ["row"] + [LABELS.get(k, fd) for k in METRICS] + ["paper FID", "train s", "steps to target"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in summary["rows"]:
+        hits = r["steps_to_target"]
+        hit = "" if not hits else ", ".join("–" if h is None else str(h) for h in hits)
+        cells = [f"`{r['name']}`"] + [_fmt(r["metrics"][k], digits.get(k, 3)) for k in METRICS]
+        cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}",
+                  f"{r['train_seconds']:.0f}" if r["train_seconds"] else "", hit]
+        lines.append("| " + " | ".join(cells) + " |")
+    eff = summary["efficiency"]
+    ratio = ", ".join(f"{k} = {'not reached' if v is None else f'{v:.2f}'}"
+                      for k, v in eff["ratios"].items())
+    n_seeds = len(summary["seeds"])
+    lines += ["", f"mean ± sample std over {n_seeds} seed(s); ↓ for CD and {fd}, ↑ otherwise. "
+              f"{fd} is ours on {summary['config']['eval_shapes']} held-out shapes; the paper's FID "
+              "(Table 2, 350 Objaverse objects, ~100k steps) is quoted beside it for direction only.",
+              f"Steps to target: first evaluated step with curve CD-L1 ≤ {eff['target_chamfer_l1']:.4f} "
+              f"(coarse improved by {eff['improvement']:.0%}), per seed (– = not within "
+              f"{summary['config']['steps']} steps). Ratios: {ratio}."]
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(summary: dict) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["row"] + [f"{k}_{s}" for k in METRICS for s in ("mean", "std")]
+               + ["paper_fid", "train_seconds", "steps_to_target"])
+    for r in summary["rows"]:
+        w.writerow([r["name"]] + [f"{r['metrics'][k][s]:.6g}" for k in METRICS for s in ("mean", "std")]
+                   + ["" if r["paper_fid"] is None else r["paper_fid"], f"{r['train_seconds']:.1f}",
+                      " ".join("" if h is None else str(h) for h in r["steps_to_target"])])
+    return buf.getvalue()
+
+
+def plot_bars(summary: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = ("chamfer_l1", "fscore", "normal_consistency", "iou", "fd")
+    names = [r["name"] for r in summary["rows"]]
+    fig, axes = plt.subplots(1, len(shown), figsize=(3.2 * len(shown), 3.6))
+    colours = ["#888888" if n in ("coarse", "no-train") else "#d95f02" if n == "full" else "#1b9e77"
+               for n in names]
+    for ax, key in zip(axes, shown):
+        means = [r["metrics"][key]["mean"] for r in summary["rows"]]
+        stds = [r["metrics"][key]["std"] for r in summary["rows"]]
+        ax.bar(range(len(names)), means, yerr=stds, color=colours, capsize=3)
+        ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=8)
+        label = LABELS.get(key, summary["fd_label"])
+        ax.set_title(f"{label} {'↓' if key in LOWER_IS_BETTER else '↑'}", fontsize=10)
+        lo, hi = min(m - s for m, s in zip(means, stds)), max(m + s for m, s in zip(means, stds))
+        pad = 0.15 * (hi - lo or abs(hi) or 1)
+        ax.set_ylim(max(0, lo - pad) if key != "fd" else 0, hi + pad)
+    fig.suptitle(f"ablation ({summary['preset'] or 'custom'}, {len(summary['seeds'])} seed(s)); "
+                 "error bars: sample std over seeds", fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_curves(summary: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for r in summary["rows"]:
+        if not r["curve"]:
+            continue
+        steps = [p["step"] for p in r["curve"]]
+        ax.plot(steps, [p["chamfer_l1"] for p in r["curve"]], marker="o", ms=3, label=r["name"],
+                lw=2.5 if r["name"] == "full" else 1.2)
+        ax.fill_between(steps, [p["min"] for p in r["curve"]], [p["max"] for p in r["curve"]], alpha=0.15)
+    eff = summary["efficiency"]
+    ax.axhline(eff["curve_coarse_chamfer_l1"], color="grey", ls="--", lw=1, label="coarse input")
+    ax.axhline(eff["target_chamfer_l1"], color="black", ls=":", lw=1, label="target")
+    ax.set_yscale("log")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("Chamfer-L1 to fine (curve shapes) ↓")
+    ax.set_title("convergence: mean over seeds (band: min–max)", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
+                 preset: str | None) -> dict:
+    summary = summarise_ablation(results, rows, seeds, cfg, identity, preset)
+    atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
+    atomic_write_text(out / "ablation.csv", csv_table(summary))
+    atomic_write_text(out / "ablation.md", markdown_table(summary))
+    plot_bars(summary, out / "bars.png")
+    plot_curves(summary, out / "curves.png")
+    return summary
