@@ -63,7 +63,9 @@ class AblationConfig:
     eval_shapes, resolution, n_points: the final held-out evaluation (64³ narrow-band decode)
     curve_*: the cheap Chamfer-L1 evaluation every ``curve_every`` steps on the first shapes
     fd_*: renders of the image metric (the paper's 20 views at 299²)
-    improvement: the fixed quality of the efficiency measure, CD ≤ (1 − improvement) · CD(coarse)
+    improvement: the fixed quality of the efficiency measure, CD ≤ (1 − improvement) · CD(coarse);
+                 0 (classroom) asks "when does the refined shape first match the coarse input?",
+                 the paper's claim being that the data-dependent flow gets there almost at once
     """
 
     flow_preset: str = "classroom"
@@ -74,20 +76,20 @@ class AblationConfig:
     resolution: int = 64
     n_points: int = 100_000
     sampler_steps: int = 10
-    curve_every: int = 100
+    curve_every: int = 125
     curve_shapes: int = 4
-    curve_resolution: int = 40
+    curve_resolution: int = 48
     curve_points: int = 20_000
     fd_resolution: int = 299
     fd_views: int = 20
-    improvement: float = 0.1
+    improvement: float = 0.0
 
 
 ABLATION_PRESETS = {
     "smoke": AblationConfig(flow_preset="smoke", dit_preset="smoke", steps=12, batch_size=4,
                             eval_shapes=2, resolution=32, n_points=5000, sampler_steps=2,
                             curve_every=6, curve_shapes=1, curve_resolution=24, curve_points=2000,
-                            fd_resolution=64, fd_views=20),
+                            fd_resolution=64, fd_views=20, improvement=0.1),
     "classroom": AblationConfig(),
 }
 

@@ -73,10 +73,13 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
         hits = by_name.get(name, {}).get("steps_to_target") or []
         return float(np.mean(hits)) if hits and all(h is not None for h in hits) else None
 
-    ratios = {}
+    # A row that never reaches the target within the budget still bounds its ratio from below.
+    ratios, lower_bounds = {}, {}
     for other in ("cross-attn", "no-tm"):
         a, b = mean_hits(other), mean_hits("full")
         ratios[f"{other}/full"] = a / b if a is not None and b else None
+        if a is None and b and by_name.get(other, {}).get("steps_to_target"):
+            lower_bounds[f"{other}/full"] = cfg.steps / b
     return {"preset": preset, "config": identity["config"], "vae_sha256": identity["vae_sha256"],
             "data": identity["data"], "fd_label": identity["features"], "seeds": list(seeds),
             "rows": out_rows,
@@ -84,7 +87,7 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
                            "curve_coarse_chamfer_l1": any_result["curve_coarse_chamfer_l1"],
                            "mean_steps_to_target": {r["name"]: mean_hits(r["name"]) for r in out_rows
                                                     if r["steps_to_target"]},
-                           "ratios": ratios}}
+                           "ratios": ratios, "ratio_lower_bounds": lower_bounds}}
 
 
 def _fmt(stat: dict, digits: int) -> str:
@@ -101,17 +104,24 @@ def markdown_table(summary: dict) -> str:
         hit = "" if not hits else ", ".join("–" if h is None else str(h) for h in hits)
         cells = [f"`{r['name']}`"] + [_fmt(r["metrics"][k], digits.get(k, 3)) for k in METRICS]
         cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}",
-                  f"{r['train_seconds']:.0f}" if r["train_seconds"] else "", hit]
+                  f"{r['train_seconds']:.1f}" if r["train_seconds"] else "", hit]
         lines.append("| " + " | ".join(cells) + " |")
     eff = summary["efficiency"]
-    ratio = ", ".join(f"{k} = {'not reached' if v is None else f'{v:.2f}'}"
-                      for k, v in eff["ratios"].items())
+    def ratio_text(k, v):
+        if v is not None:
+            return f"{k} = {v:.2f}"
+        bound = eff.get("ratio_lower_bounds", {}).get(k)
+        return f"{k} > {bound:.2f} (not reached)" if bound else f"{k}: not reached"
+
+    ratio = ", ".join(ratio_text(k, v) for k, v in eff["ratios"].items())
     n_seeds = len(summary["seeds"])
     lines += ["", f"mean ± sample std over {n_seeds} seed(s); ↓ for CD and {fd}, ↑ otherwise. "
               f"{fd} is ours on {summary['config']['eval_shapes']} held-out shapes; the paper's FID "
               "(Table 2, 350 Objaverse objects, ~100k steps) is quoted beside it for direction only.",
               f"Steps to target: first evaluated step with curve CD-L1 ≤ {eff['target_chamfer_l1']:.4f} "
-              f"(coarse improved by {eff['improvement']:.0%}), per seed (– = not within "
+              + ("(the coarse input's own CD), " if eff["improvement"] == 0 else
+                 f"(coarse improved by {eff['improvement']:.0%}), ")
+              + f"per seed (– = not within "
               f"{summary['config']['steps']} steps). Ratios: {ratio}."]
     return "\n".join(lines) + "\n"
 
