@@ -10,7 +10,8 @@ convergence curves. Rows:
 ``no-train``    the full method's network, untrained (zero-initialised output: the flow is the
                 identity, so this is VAE(coarse) reached through the sampler)
 ``full`` …      every variant of :data:`dg3dlab.refiner.VARIANTS` (``no-tm``, ``no-image``,
-                ``no-noise-aug``, ``cross-attn``, ``sort``, and the extra ``ot``)
+                ``no-noise-aug``, ``cross-attn``, ``sort``, and the extra ``ot``); a variant added
+                to that dict is a row of one's own
 ==============  ===================================================================================
 
 Layout of the output folder (a finished row × seed is reused, a half-trained one resumes)::
@@ -247,9 +248,11 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     """
     from .viz.ablation_report import write_report
 
-    unknown = [r for r in rows if r not in ROWS]
+    # A row of one's own: add it to dg3dlab.refiner.VARIANTS (a dict of FlowTrainConfig fields).
+    unknown = [r for r in rows if r not in ROWS and r not in VARIANTS]
     if unknown:
-        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)}")
+        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)} "
+                         "or add one to dg3dlab.refiner.VARIANTS")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     extractor = feature_extractor(features, inception, device)

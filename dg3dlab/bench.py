@@ -103,6 +103,103 @@ def run_bench(quick: bool = False) -> list[BenchRow]:
     return rows
 
 
+TARGETS = {"refine_seconds": ("<=", 2.0), "train_mfu": (">=", 0.30), "nn_match_ms": ("<=", 10.0),
+           "grid_decode_queries_per_s": (">=", 1e6)}
+
+
+def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
+    """Every benchmark: the micro rows above plus matmul peak, training MFU, decoding, refine,
+    scaling and memory, as one JSON-ready dict (with the issue's targets and whether each holds)."""
+    import os
+
+    from . import bench_models as bm
+
+    def say(msg):
+        if progress:
+            print(f"bench: {msg}", flush=True)
+
+    t_start = time.perf_counter()
+    say("micro benchmarks (fps, nn, sdf, marching cubes)")
+    rows = run_bench(quick)
+    say("matmul peak")
+    n = 1024 if quick else 2048
+    peaks = {"fp32": bm.matmul_peak(torch.float32, n), "bf16": bm.matmul_peak(torch.bfloat16, n)}
+    say("training steps (VAE, DiT)")
+    train_rows, mfu = bm.bench_training(quick, peaks)
+    say("decoder throughput")
+    decode_rows, qps = bm.bench_decode(quick)
+    say("refine latency")
+    refine_rows, refine = bm.bench_refine(quick)
+    say("scaling with M and N")
+    scaling = bm.bench_scaling(quick)
+    rows += train_rows + decode_rows + refine_rows
+    nn = next(r for r in rows if r.name.startswith("nn "))
+    result = {
+        "threads": torch.get_num_threads(), "cpus": os.cpu_count(), "quick": quick,
+        "refine_seconds": refine.get("refine_seconds"),
+        "refine_baseline_dense_seconds": refine.get("refine_dense_seconds"),
+        "refine_stages_seconds": refine.get("stages"),
+        "train_mfu": mfu["best"], "train_detail": mfu["per_model"],
+        "nn_match_ms": nn.seconds * 1e3, "nn_match_baseline_ms": nn.baseline_seconds * 1e3,
+        "nn_match_baseline": nn.baseline,
+        "grid_decode_queries_per_s": qps,
+        "matmul_peak_flops": peaks, "scaling": scaling,
+        "peak_memory_mib": bm.peak_memory_mib(),
+        "rows": [r.as_dict() for r in rows],
+        "seconds": time.perf_counter() - t_start,
+    }
+    result["targets"] = {k: {"target": f"{op} {v:g}", "value": result[k],
+                             "met": None if result[k] is None else
+                             (result[k] <= v if op == "<=" else result[k] >= v)}
+                         for k, (op, v) in TARGETS.items()}
+    return result
+
+
+def format_summary(result: dict) -> str:
+    lines = [format_rows([BenchRow(**{k: r[k] for k in ("name", "seconds", "baseline",
+                                                        "baseline_seconds", "unit_count")})
+                          for r in result["rows"]]), ""]
+    peaks = result["matmul_peak_flops"]
+    lines.append(f"matmul peak: fp32 {peaks['fp32'] / 1e9:.0f} GFLOP/s, bf16 {peaks['bf16'] / 1e9:.0f} GFLOP/s "
+                 f"({result['threads']} threads)")
+    for name, d in result["train_detail"].items():
+        lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {d['mfu_bf16']:.3f}, "
+                     f"fp32 {d['mfu_fp32']:.3f}")
+    if result["refine_stages_seconds"]:
+        lines.append("refine stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result["refine_stages_seconds"].items()))
+    for name, d in result["scaling"].items():
+        lines.append(f"scaling with {name}: log-log slope {d['loglog_slope']:.2f} over {d['values']}")
+    lines.append(f"peak memory {result['peak_memory_mib']:.0f} MiB; {result['seconds']:.0f} s in all")
+    for k, t in result["targets"].items():
+        v = t["value"]
+        lines.append(f"target {k} {t['target']}: {'n/a' if v is None else f'{v:.4g}'} "
+                     f"{'' if t['met'] is None else ('met' if t['met'] else 'NOT met')}")
+    return "\n".join(lines)
+
+
+def plot_bench(result: dict, path) -> None:
+    """Speed-ups over the in-run baselines (left) and cost vs M and N, log-log (right)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ._atomic import atomic_path
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [1.4, 1]})
+    rows = result["rows"]
+    a.barh([r["name"] for r in rows], [r["speedup"] for r in rows], color="tab:green")
+    a.axvline(1, color="k", lw=0.8)
+    a.set_xscale("log"); a.set_xlabel("speed-up over the baseline measured in the same run")
+    a.tick_params(axis="y", labelsize=7)
+    for name, d in result["scaling"].items():
+        b.loglog(d["values"], d["seconds"], "o-", label=f"{name} (slope {d['loglog_slope']:.2f})")
+    b.set_xlabel("M tokens / N points"); b.set_ylabel("VAE forward seconds"); b.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
 def format_rows(rows: list[BenchRow]) -> str:
     lines = [f"{'benchmark':<48s} {'time':>9s} {'baseline':<42s} {'time':>9s} {'ratio':>7s}"]
     for r in rows:

@@ -331,14 +331,19 @@ def cmd_bench(args) -> int:
 
     import torch
 
-    from .bench import format_rows, run_bench
+    from ._atomic import atomic_write_text
+    from ._provenance import git_commit, machine
+    from .bench import format_summary, plot_bench, run_full_bench
 
-    rows = run_bench(quick=args.quick)
-    if args.json:
-        print(json.dumps({"threads": torch.get_num_threads(), "cpus": os.cpu_count(),
-                          "rows": [r.as_dict() for r in rows]}))
-    else:
-        print(format_rows(rows))
+    result = run_full_bench(quick=args.quick, progress=not args.json)
+    result.update({"command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
+                   "commit": git_commit(), "machine": machine(),
+                   "torch_threads": torch.get_num_threads(), "os_cpus": os.cpu_count()})
+    if args.out:
+        atomic_write_text(args.out, json.dumps(result, indent=1))
+    if args.plot:
+        plot_bench(result, args.plot)
+    print(json.dumps(result) if args.json else format_summary(result))
     return 0
 
 
@@ -509,8 +514,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_refine)
 
     s = sub.add_parser("bench", help="time the hot paths against baselines measured in the same run")
-    s.add_argument("--quick", action="store_true", help="smaller sizes (seconds)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--quick", action="store_true", help="smaller sizes (≤ 60 s)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--out", default=None, help="also write the JSON here")
+    s.add_argument("--plot", default=None, help="write a PNG of speed-ups and scaling here")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("info", help="versions and backends in use")

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Install the Debian packages dg3dlab needs, only when they are missing:
-#   EGL + Mesa (headless VTK rendering).
+#   EGL + Mesa (headless VTK rendering) and Chromium (the test that the exported 3-D page draws).
 # `apt-get update` runs only if an install is needed and fails without it.
 set -euo pipefail
 
@@ -8,6 +8,7 @@ missing=()
 ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || missing+=(libegl1)
 ls /usr/lib/*/libEGL_mesa.so.0 >/dev/null 2>&1 || missing+=(libegl-mesa0)
 ls /usr/lib/*/dri/swrast_dri.so /usr/lib/*/dri/*_dri.so >/dev/null 2>&1 || missing+=(libgl1-mesa-dri)
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 
 if [ ${#missing[@]} -eq 0 ]; then
     exit 0

@@ -43,6 +43,15 @@ def default_refiner_checkpoint() -> Path:
     return samples_dir() / "checkpoints" / "refiner_classroom.pt"
 
 
+def unseen_meshes() -> dict[str, Path]:
+    """Real meshes from *outside* our shape families that need no download: the few that ship
+    inside the pyvista wheel (``nut``, ``ant``, ``airplane``; ≤ 2.5 k faces each)."""
+    import pyvista.examples as ex
+
+    found = {"nut": ex.nutfile, "ant": ex.antfile, "airplane": ex.planefile}
+    return {name: Path(p) for name, p in found.items() if Path(p).is_file()}
+
+
 @dataclass
 class SampleFiles:
     family: str

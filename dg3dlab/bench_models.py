@@ -1,0 +1,216 @@
+"""Model-level benchmarks: matmul peak, training-step MFU, refine latency, decoding, scaling.
+
+Every number comes with a baseline measured in the same run (fp32 for bf16 paths, the dense
+decode for the narrow-band one) and, for training, with the machine's own arithmetic limit:
+MFU = (FLOPs of one forward + backward, counted by ``torch.utils.flop_counter``) / step time /
+the best measured matmul rate of the same dtype. Models are the classroom presets, randomly
+initialised (speed does not depend on the weights), except refine, which uses the shipped
+checkpoints when they exist.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+
+import numpy as np
+import torch
+
+from .bench import BenchRow, best_of
+
+
+def matmul_peak(dtype: torch.dtype, n: int = 2048, repeat: int = 5) -> float:
+    """Best measured FLOP/s of an n × n @ n × n matmul in ``dtype`` (2 n³ FLOPs)."""
+    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
+    torch.mm(a, b)                                                     # warm-up (packing, AMX init)
+    return 2 * n ** 3 / best_of(lambda: torch.mm(a, b), repeat)
+
+
+def count_flops(fn) -> int:
+    """FLOPs of ``fn()`` (matmuls, convolutions, attention) as counted by torch's FlopCounterMode."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return int(counter.get_total_flops())
+
+
+def _vae_step_fn(bf16: bool):
+    from .models.vae import VAE_PRESETS, VecSetVAE
+    from .train import VAE_TRAIN_PRESETS, vae_loss
+
+    torch.manual_seed(0)
+    cfg = VAE_PRESETS["classroom"]
+    tc = VAE_TRAIN_PRESETS["classroom"]
+    model = VecSetVAE(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    g = torch.Generator().manual_seed(0)
+    b, n, q = tc.batch_size, cfg.n_points, tc.n_sdf_queries
+    pts = torch.rand(b, n, 3, generator=g) - 0.5
+    batch = {"points": pts, "normals": torch.nn.functional.normalize(pts, dim=-1),
+             "queries": torch.rand(b, q, 3, generator=g) - 0.5, "sdf": torch.rand(b, q, generator=g) * 0.1}
+
+    def fwd_bwd():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = vae_loss(model, batch, tc, g, query_seed=0)[0]
+        loss.backward()
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        fwd_bwd()
+        opt.step()
+
+    return step, fwd_bwd
+
+
+def _dit_step_fn(bf16: bool):
+    from .models.vae import VAE_PRESETS
+    from .refiner import FLOW_TRAIN_PRESETS, build_refiner, flow_loss
+
+    torch.manual_seed(0)
+    cfg = FLOW_TRAIN_PRESETS["classroom"]
+    vae_cfg = VAE_PRESETS["classroom"]
+    model = build_refiner("classroom", cfg, vae_cfg.latent_channels, vae_cfg.n_tokens)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    g = torch.Generator().manual_seed(0)
+    shape = (cfg.batch_size, vae_cfg.n_tokens, vae_cfg.latent_channels)
+    batch = {"z0": torch.randn(shape, generator=g), "z1": torch.randn(shape, generator=g),
+             "images": torch.randint(0, 255, (cfg.batch_size, cfg.image_size, cfg.image_size, 3),
+                                     generator=g, dtype=torch.uint8)}
+    rng = np.random.default_rng(0)
+
+    def fwd_bwd():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = flow_loss(model, batch, cfg, rng, g)
+        loss.backward()
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        fwd_bwd()
+        opt.step()
+
+    return step, fwd_bwd
+
+
+def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow], dict]:
+    """Classroom VAE and DiT steps (batch 8, bf16 autocast as trained) vs fp32; MFU of each."""
+    torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
+    rows, mfu = [], {}
+    repeat = 2 if quick else 3
+    for name, make in (("VAE", _vae_step_fn), ("DiT", _dit_step_fn)):
+        step16, fb16 = make(True)
+        step16()                                                      # warm-up
+        t16 = best_of(step16, repeat)
+        step32, fb32 = make(False)
+        step32()
+        t32 = best_of(step32, repeat)
+        flops = count_flops(fb32)
+        rows.append(BenchRow(f"{name} classroom train step, bf16 autocast", t16, "fp32", t32, 1))
+        mfu[name] = {"flops_per_step": flops, "bf16_seconds": t16, "fp32_seconds": t32,
+                     "mfu_bf16": flops / t16 / peaks["bf16"], "mfu_fp32": flops / t32 / peaks["fp32"]}
+    best = max(max(v["mfu_bf16"], v["mfu_fp32"]) for v in mfu.values())
+    return rows, {"per_model": mfu, "best": best}
+
+
+def bench_decode(quick: bool) -> tuple[list[BenchRow], float]:
+    """Queries/s of the classroom decoder on a dense 64³ grid (bf16 preview path vs fp32)."""
+    from .geometry.grid import grid_points
+    from .models.vae import VAE_PRESETS, VecSetVAE
+
+    torch.manual_seed(0)
+    cfg = VAE_PRESETS["classroom"]
+    model = VecSetVAE(cfg).eval()
+    z = torch.randn(1, cfg.n_tokens, cfg.latent_channels)
+    anchors = torch.rand(1, cfg.n_tokens, 3) - 0.5
+    pts = grid_points(32 if quick else 64).astype(np.float32)
+    fp32, bf16 = model.sdf_function(z, anchors), model.sdf_function(z, anchors, bf16=True)
+    t32 = best_of(lambda: fp32(pts), 1 if quick else 2)
+    t16 = best_of(lambda: bf16(pts), 1 if quick else 2)
+    res = round(len(pts) ** (1 / 3))
+    return ([BenchRow(f"decoder {res}^3 dense queries, bf16", t16, "fp32", t32, len(pts))],
+            len(pts) / min(t16, t32))
+
+
+def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:
+    """One shipped sample refined at 64³ (narrow band) vs the dense decode; stage split."""
+    from .autoencoding import encode_surface
+    from .data.samples import default_refiner_checkpoint, default_vae_checkpoint, list_samples
+    from .geometry.grid import evaluate_grid_narrow_band, marching_cubes
+    from .geometry.io import load_mesh, normalize_mesh
+    from .geometry.sampling import sample_surface
+    from .refine import RefineSettings, refine_mesh
+    from .refiner import build_refiner_from_checkpoint, sample_latents
+    from .train import build_vae_from_checkpoint
+
+    if not (default_vae_checkpoint().exists() and default_refiner_checkpoint().exists()):
+        return [], {}
+    vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())
+    refiner, _ = build_refiner_from_checkpoint(default_refiner_checkpoint(), vae)
+    sample = list_samples()[0]
+    mesh = load_mesh(sample.coarse)
+    settings = RefineSettings(resolution=64)
+    refine_mesh(refiner, vae, mesh, None, settings)                   # warm-up
+    t_nb = best_of(lambda: refine_mesh(refiner, vae, mesh, None, settings), 1 if quick else 2)
+    dense = RefineSettings(resolution=64, narrow_band=None)
+    t_dense = best_of(lambda: refine_mesh(refiner, vae, mesh, None, dense), 1)
+
+    # Stage by stage, the same work as refine_mesh.
+    unit, _ = normalize_mesh(mesh)
+    stages = {}
+    t0 = time.perf_counter()
+    surface = sample_surface(unit, settings.n_points, seed=0)
+    stages["sample surface"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    enc = encode_surface(vae, surface.points, surface.normals, seed=0)
+    stages["encode"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    image = None
+    if refiner.uses_image:
+        from .data.pairs import front_image
+        image = torch.from_numpy(front_image(unit, 128))[None]
+    traj = sample_latents(refiner, enc.z * refiner.latent_scale, image, settings.steps)
+    stages[f"flow ({settings.steps} Euler steps)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fn = vae.sdf_function(traj.final / refiner.latent_scale, enc.query_points)
+    values = evaluate_grid_narrow_band(fn, 64, settings.narrow_band)
+    stages["decode 64^3 (narrow band)"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    marching_cubes(values)
+    stages["marching cubes"] = time.perf_counter() - t0
+    return ([BenchRow(f"refine one shape ({sample.family}), 64^3", t_nb, "dense 64^3 decode", t_dense, 1)],
+            {"refine_seconds": t_nb, "refine_dense_seconds": t_dense, "stages": stages})
+
+
+def bench_scaling(quick: bool) -> dict:
+    """VAE forward (encode N points into M tokens + decode 2048 queries) vs M and vs N; log-log slopes."""
+    from dataclasses import replace
+
+    from .models.vae import VAE_PRESETS, VecSetVAE
+
+    base = VAE_PRESETS["classroom"]
+    ms = [64, 128, 256, 512] if quick else [64, 128, 256, 512, 1024, 2048]
+    ns = [1024, 2048, 4096] if quick else [1024, 2048, 4096, 8192, 16384]
+    g = torch.Generator().manual_seed(0)
+
+    def forward_time(m: int, n: int) -> float:
+        torch.manual_seed(0)
+        model = VecSetVAE(replace(base, n_tokens=m, n_points=n)).eval()
+        pts = torch.rand(1, n, 3, generator=g) - 0.5
+        q = torch.rand(1, 2048, 3, generator=g) - 0.5
+        nrm = torch.nn.functional.normalize(pts, dim=-1)
+        with torch.no_grad():
+            model(pts, nrm, q, sample=False)
+            return best_of(lambda: model(pts, nrm, q, sample=False), 2)
+
+    out = {}
+    for name, xs, fn in (("tokens_M", ms, lambda m: forward_time(m, max(4096, 4 * m))),
+                         ("points_N", ns, lambda n: forward_time(256, n))):
+        ts = [fn(x) for x in xs]
+        slope = float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
+        out[name] = {"values": xs, "seconds": ts, "loglog_slope": slope}
+    return out
+
+
+def peak_memory_mib() -> float:
+    """Peak resident memory of this process so far (Linux ru_maxrss is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -1,0 +1,34 @@
+"""Benchmark plumbing against closed forms (timings themselves are a command, not a test)."""
+
+import torch
+
+from dg3dlab.bench import TARGETS, BenchRow, format_summary
+from dg3dlab.bench_models import count_flops, matmul_peak
+
+
+def test_flop_counter_counts_a_matmul_and_a_linear_exactly():
+    a, b = torch.randn(64, 32), torch.randn(32, 16)
+    assert count_flops(lambda: a @ b) == 2 * 64 * 32 * 16
+    lin = torch.nn.Linear(32, 8)
+    x = torch.randn(5, 32, requires_grad=True)
+    # forward 2·5·32·8; backward: grad input and grad weight, the same again each
+    assert count_flops(lambda: lin(x).sum().backward()) == 3 * 2 * 5 * 32 * 8
+
+
+def test_matmul_peak_is_a_plausible_rate():
+    rate = matmul_peak(torch.float32, n=256, repeat=2)
+    assert 1e8 < rate < 1e14
+
+
+def test_summary_reports_targets_met_and_missed():
+    row = BenchRow("nn 2048 into 20480 (cKDTree)", 0.004, "torch.cdist", 0.04, 2048)
+    result = {"rows": [row.as_dict()], "matmul_peak_flops": {"fp32": 1e11, "bf16": 4e11}, "threads": 2,
+              "train_detail": {"VAE": {"flops_per_step": 2e10, "mfu_bf16": 0.05, "mfu_fp32": 0.2}},
+              "refine_stages_seconds": {"encode": 0.1}, "peak_memory_mib": 900.0, "seconds": 50.0,
+              "scaling": {"tokens_M": {"values": [64, 128], "seconds": [0.1, 0.2], "loglog_slope": 1.0}},
+              "targets": {"nn_match_ms": {"target": "<= 10", "value": 4.0, "met": True},
+                          "train_mfu": {"target": ">= 0.3", "value": 0.2, "met": False}}}
+    text = format_summary(result)
+    assert "10.0x" in text and "target nn_match_ms <= 10: 4 met" in text
+    assert "target train_mfu >= 0.3: 0.2 NOT met" in text
+    assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_queries_per_s"}
