@@ -237,6 +237,21 @@ def _identity(cfg: AblationConfig, vae: VecSetVAE, data_root, feature_label: str
             "data": str(Path(data_root).resolve()), "features": feature_label}
 
 
+def rewrite_report(out) -> dict:
+    """Rebuild ablation.{json,csv,md} and the plots from the stored results of ``out`` (nothing is
+    re-run): for a report format that changed after a long run."""
+    from .viz.ablation_report import write_report
+
+    out = Path(out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    rows, seeds = manifest["rows"], list(range(manifest["seeds"]))
+    results = {(r, s): json.loads((out / "runs" / f"{r}-s{s}" / "result.json").read_text())
+               for r in rows for s in seeds}
+    identity = next(iter(results.values()))["identity"]
+    return write_report(out, results, rows, seeds, AblationConfig(**identity["config"]), identity,
+                        manifest["preset"])
+
+
 def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: list[int],
                  rows: list[str] = list(ROWS), features: str = "hog", inception=None,
                  device: str = "cpu", progress: bool = True, preset: str | None = None,

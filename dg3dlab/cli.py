@@ -265,6 +265,15 @@ def _smoke_setup(folder: Path, quiet: bool) -> tuple[Path, Path]:
     return pairs, vae
 
 
+def _relative(path) -> str:
+    """``path`` relative to the working directory when it lies below it (manifests stay portable)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def cmd_ablate(args) -> int:
     import time
 
@@ -279,6 +288,12 @@ def cmd_ablate(args) -> int:
     if unknown:
         raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)}")
     out = Path(args.out)
+    if args.report_only:
+        from .ablation import rewrite_report
+
+        rewrite_report(out)
+        print((out / "ablation.md").read_text())
+        return 0
     t0 = time.perf_counter()
     if args.preset == "smoke" and args.vae is None:
         # The smoke suite is self-contained: tiny pairs and a tiny VAE made on the spot.
@@ -295,7 +310,7 @@ def cmd_ablate(args) -> int:
                            preset=args.preset)
     manifest = {"command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
                 "commit": git_commit(), "preset": args.preset, "seeds": args.seeds, "rows": rows,
-                "vae": str(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": str(root),
+                "vae": _relative(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": _relative(root),
                 "device": args.device, "seconds_this_call": round(time.perf_counter() - t0, 1),
                 "machine": machine()}
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1))
@@ -494,6 +509,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vae", default=None,
                    help="VAE checkpoint (default: the shipped one; smoke: a tiny one made on the spot)")
     s.add_argument("--data", default=None, help="pair folder (default: the VAE's)")
+    s.add_argument("--report-only", action="store_true",
+                   help="only rebuild the table and plots from the stored results in --out")
     s.add_argument("--inception", default=None,
                    help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
     s.add_argument("--device", default="cpu")

@@ -78,8 +78,10 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
     for other in ("cross-attn", "no-tm"):
         a, b = mean_hits(other), mean_hits("full")
         ratios[f"{other}/full"] = a / b if a is not None and b else None
-        if a is None and b and by_name.get(other, {}).get("steps_to_target"):
-            lower_bounds[f"{other}/full"] = cfg.steps / b
+        hits = by_name.get(other, {}).get("steps_to_target")
+        if a is None and b and hits:
+            # a seed that never got there needs more than the whole budget
+            lower_bounds[f"{other}/full"] = float(np.mean([cfg.steps if h is None else h for h in hits])) / b
     return {"preset": preset, "config": identity["config"], "vae_sha256": identity["vae_sha256"],
             "data": identity["data"], "fd_label": identity["features"], "seeds": list(seeds),
             "rows": out_rows,
