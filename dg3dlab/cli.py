@@ -124,16 +124,22 @@ def _pairs_for(preset_name: str, n: int, seed: int, data: str | None, workers: i
 def cmd_train_vae(args) -> int:
     from .train import train_vae, vae_presets
 
+    from . import distributed
+
     model_cfg, train_cfg = vae_presets(args.preset, args.steps)
-    root = _pairs_for(train_cfg.data_preset, train_cfg.n_pairs, train_cfg.data_seed, args.data,
-                      args.workers, args.quiet)
+    rank, world = distributed.setup(args.device)   # (0, 1) unless launched by torchrun
+    with distributed.main_process_first():
+        root = _pairs_for(train_cfg.data_preset, train_cfg.n_pairs, train_cfg.data_seed, args.data,
+                          args.workers, args.quiet or rank > 0)
     result = train_vae(args.out, model_cfg, train_cfg, root, resume=args.resume,
                        device=args.device, progress=not args.quiet, preset=args.preset)
+    if rank > 0:
+        return 0
     from ._provenance import git_commit, machine
 
     _update_manifest(Path(args.out), {
         "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
-        "commit": git_commit(), "preset": args.preset, "device": args.device,
+        "commit": git_commit(), "preset": args.preset, "device": args.device, "processes": world,
         "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
         "steps": result.steps, "train_seconds": round(result.seconds, 1),
         "final_heldout_batch": result.final, "machine": machine()})
@@ -214,16 +220,22 @@ def cmd_train_flow(args) -> int:
     if args.steps is not None:
         cfg = replace(cfg, steps=args.steps)
     tc = vae_payload["train_config"]
-    root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
-                      args.quiet)
+    from . import distributed
+
+    rank, world = distributed.setup(args.device)   # (0, 1) unless launched by torchrun
+    with distributed.main_process_first():
+        root = _pairs_for(tc["data_preset"], tc["n_pairs"], tc["data_seed"], args.data, args.workers,
+                          args.quiet or rank > 0)
     result = train_flow(args.out, vae, root, cfg, dit_preset=args.preset, variant=args.variant,
                         resume=args.resume, device=args.device, progress=not args.quiet)
+    if rank > 0:
+        return 0
     from ._provenance import git_commit, machine
 
     _update_manifest(Path(args.out), {
         "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
         "commit": git_commit(), "preset": args.preset, "variant": args.variant,
-        "device": args.device, "vae": str(vae_ckpt), "seed": cfg.seed, "steps": result.steps,
+        "device": args.device, "processes": world, "vae": str(vae_ckpt), "seed": cfg.seed, "steps": result.steps,
         "train_seconds": round(result.seconds, 1), "final_heldout_latents": result.final,
         "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
@@ -557,6 +569,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dg3dlab: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if "torch.distributed" in sys.modules:   # leave a torchrun process group cleanly
+            from .distributed import teardown
+
+            teardown()
 
 
 if __name__ == "__main__":

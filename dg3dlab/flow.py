@@ -24,6 +24,8 @@ from typing import Callable
 import numpy as np
 import torch
 
+from .distributed import randn_local
+
 Velocity = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """v(z (B, M, C), t (B,)) → (B, M, C)."""
 
@@ -59,7 +61,7 @@ class NoiseSchedule:
             raise ValueError(f"noise-augmentation level must be in 0..{self.n_levels}")
         ab = torch.as_tensor(self.alpha_bar, dtype=z0.dtype, device=z0.device)[level]
         ab = ab.reshape(-1, *([1] * (z0.ndim - 1)))                          # (B or 1, 1, 1)
-        eps = torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
+        eps = randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
         return ab.sqrt() * z0 + (1 - ab).sqrt() * eps                         # (B, M, C)
 
 

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from .checkpoint import load_checkpoint, load_state_strict, weights_digest
+from .distributed import global_size, is_main_process, keep_local, main_process_first, randn_local
 from .errors import CheckpointError
 from .flow import SAMPLERS, NoiseSchedule, flow_matching_loss, guided, interpolate
 from .latents import LatentPairs, encode_pairs
@@ -138,7 +139,7 @@ class Refiner(nn.Module):
         """Where sampling starts, on scaled latents: the (noise-augmented) coarse latent, or pure
         noise for the noise → fine path."""
         if self.path == "noise":
-            return torch.randn(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
+            return randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
         level = torch.as_tensor(noise_level)
         if level.numel() == 1 and int(level) == 0:
             return z0
@@ -164,14 +165,15 @@ def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConf
               rng: np.random.Generator, gen: torch.Generator) -> torch.Tensor:
     """One rectified-flow loss: draw t, noise level and condition dropout from ``rng``/``gen``."""
     z0, z1 = batch["z0"], batch["z1"]                                             # (B, M, C)
-    b = z0.shape[0]
-    level = torch.from_numpy(rng.integers(0, cfg.noise_aug_max + 1, b)) if cfg.noise_aug_max else 0
+    b = global_size(z0.shape[0])   # draws are made for the global batch (see .distributed)
+    level = (torch.from_numpy(keep_local(rng.integers(0, cfg.noise_aug_max + 1, b)))
+             if cfg.noise_aug_max else 0)                                        # (B,)
     src = model.source(z0, level, gen)                                           # (B, M, C)
-    t = torch.from_numpy(rng.random(b)).to(z0.device, z0.dtype)                  # (B,)
+    t = torch.from_numpy(keep_local(rng.random(b))).to(z0.device, z0.dtype)      # (B,)
     z_t, target = interpolate(src, z1, t)                                        # (B, M, C) × 2
     tokens = model.encode_images(batch["images"]) if model.uses_image else None  # (B, P, D)
     if tokens is not None and cfg.cond_dropout:
-        keep = torch.from_numpy(rng.random(b) >= cfg.cond_dropout).to(tokens.device)
+        keep = torch.from_numpy(keep_local(rng.random(b)) >= cfg.cond_dropout).to(tokens.device)
         tokens = tokens * keep[:, None, None].to(tokens.dtype)                   # zeros = unconditional
     v = model.velocity(z_t, t, tokens, z0)                                       # (B, M, C)
     return flow_matching_loss(v, target)
@@ -219,10 +221,11 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
     """
     vae = vae.to(device).eval()
     vae_id = weights_digest(vae)
-    train_lp = encode_pairs(vae, data_root, "train", cfg.strategy, seed=cfg.match_seed,
-                            progress=progress)
-    held_lp = encode_pairs(vae, data_root, "heldout", cfg.strategy, seed=cfg.match_seed,
-                           max_pairs=cfg.eval_shapes, progress=progress)
+    with main_process_first():   # under torchrun: one process fills the latent cache
+        train_lp = encode_pairs(vae, data_root, "train", cfg.strategy, seed=cfg.match_seed,
+                                progress=progress and is_main_process())
+        held_lp = encode_pairs(vae, data_root, "heldout", cfg.strategy, seed=cfg.match_seed,
+                               max_pairs=cfg.eval_shapes, progress=progress and is_main_process())
     torch.manual_seed(cfg.seed)
     model = build_refiner(dit_preset, cfg, vae.config.latent_channels, vae.config.n_tokens).to(device)
     model.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
@@ -238,7 +241,8 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
     scale = float(model.latent_scale)
 
     def step_loss(rng, gen):
-        batch = _batch(train_lp, rng.integers(0, len(train_lp), cfg.batch_size), scale, device)
+        rows = keep_local(rng.integers(0, len(train_lp), cfg.batch_size))
+        batch = _batch(train_lp, rows, scale, device)
         loss = flow_loss(model, batch, cfg, rng, gen)
         return loss, float(loss.detach()), {}
 

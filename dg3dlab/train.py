@@ -20,6 +20,7 @@ import torch
 from ._atomic import atomic_write_text
 from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from .data.pairs import PairDataset
+from .distributed import batch_shard, keep_local, mean_over_processes, randn_local, rank_and_world
 from .errors import CheckpointError, DataError
 from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
 
@@ -63,7 +64,7 @@ VAE_TRAIN_PRESETS: dict[str, VAETrainConfig] = {
                             checkpoint_every=20, eval_shapes=2, n_pairs=8, data_preset="smoke",
                             bf16=False),
     "lecture": VAETrainConfig(steps=1800, n_pairs=400),
-    "classroom": VAETrainConfig(steps=12000, anchor_jitter=0.01),
+    "classroom": VAETrainConfig(steps=10000, anchor_jitter=0.01),
     "paper": VAETrainConfig(steps=200_000, batch_size=64, n_sdf_queries=16384, n_pairs=100_000,
                             data_preset="paper", eval_every=2000, checkpoint_every=2000),
 }
@@ -131,7 +132,7 @@ def vae_loss(model: VecSetVAE, batch: dict[str, torch.Tensor], cfg: VAETrainConf
     query_points = model.select_query_points(enc_points, seed=query_seed)       # (B, M, 3)
     anchors = None
     if cfg.anchor_jitter and model.local and generator is not None:
-        noise = torch.randn(query_points.shape, generator=generator, device=query_points.device)
+        noise = randn_local(query_points.shape, generator=generator, device=query_points.device)
         anchors = query_points + cfg.anchor_jitter * noise                      # (B, M, 3)
     out = model(enc_points, normals, batch["queries"], query_points=query_points,
                 sample=sample, generator=generator, decode_anchors=anchors)
@@ -196,9 +197,23 @@ def state_path(weights_path: Path) -> Path:
     return weights_path.with_name(weights_path.stem + ".state.pt")
 
 
+class _StepModule(torch.nn.Module):
+    """Holds the model so DistributedDataParallel can wrap "one training step's loss" as a forward:
+    the parameters the step touches get their gradients all-reduced."""
+
+    def __init__(self, model: torch.nn.Module, step_loss):
+        super().__init__()
+        self.model, self.step_loss = model, step_loss
+
+    def forward(self, rng, gen):
+        return self.step_loss(rng, gen)
+
+
 class TrainingRun:
     """The loop every trainer shares: AdamW + warm-up/cosine schedule, exact resume, per-step
     generators, a smoothed loss, timing, progress, periodic evaluation and atomic checkpoints.
+    Under torchrun it trains data-parallel (:mod:`dg3dlab.distributed`): every process takes the
+    same steps; only the first one evaluates, writes checkpoints and shows progress.
 
     ``kind`` names the weights checkpoint (the state file is ``kind + "-train"``); ``identity``
     holds what must match to resume (configs, the VAE's sha256 …) and goes into every checkpoint
@@ -248,21 +263,31 @@ class TrainingRun:
         cfg, model = self.cfg, self.model
         autocast = torch.autocast("cpu" if str(self.device).startswith("cpu") else "cuda",
                                   dtype=torch.bfloat16, enabled=cfg.bf16)
+        rank, world = rank_and_world()
+        main = rank == 0
+        step_fn = _StepModule(model, step_loss)
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            step_fn = DistributedDataParallel(step_fn)   # broadcasts rank 0's weights
         bar = None
-        if progress:
+        if progress and main:
             from tqdm.auto import tqdm
             bar = tqdm(total=cfg.steps, initial=self.start, desc=desc, unit="step")
         model.train()
         t_last, running, done = time.perf_counter(), None, self.start
         for step in range(self.start, cfg.steps):
             rng, gen = _step_generators(cfg.seed, step, self.device)
-            with autocast:
-                loss, value, instant = step_loss(rng, gen)
+            with autocast, batch_shard(rank, world):
+                loss, value, instant = step_fn(rng, gen)
             self.opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             self.opt.step()
             self.sched.step()
+            if world > 1:   # log the whole global batch's loss, not this process's share
+                logged = mean_over_processes({"_value": value, **instant})
+                value, instant = logged.pop("_value"), logged
             running = value if running is None else 0.95 * running + 0.05 * value
             now = time.perf_counter()
             self.elapsed += now - t_last
@@ -271,7 +296,7 @@ class TrainingRun:
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix({loss_name: f"{running:.4f}", **{k: f"{v:.3f}" for k, v in instant.items()}})
-            if done % cfg.eval_every == 0 or done == cfg.steps:
+            if main and (done % cfg.eval_every == 0 or done == cfg.steps):
                 record = {"step": done, "seconds": round(self.elapsed, 1), loss_name: running,
                           **instant, "lr": self.sched.get_last_lr()[0], **evaluate()}
                 self.history.append(record)
@@ -279,16 +304,17 @@ class TrainingRun:
                     bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v
                                           for k, v in record.items()}))
                 t_last = time.perf_counter()
-            if done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after:
+            if main and (done % cfg.checkpoint_every == 0 or done == cfg.steps or done == stop_after):
                 self.save(done)
                 t_last = time.perf_counter()
             if done == stop_after:
                 break
         if bar is not None:
             bar.close()
-        if self.start >= cfg.steps and (cfg.steps == 0 or not self.out.exists()):
+        if main and self.start >= cfg.steps and (cfg.steps == 0 or not self.out.exists()):
             self.save(cfg.steps)   # nothing left to train (or an untrained model): still write it
-        atomic_write_text(self.out.with_suffix(".history.json"), json.dumps(self.history, indent=1))
+        if main:
+            atomic_write_text(self.out.with_suffix(".history.json"), json.dumps(self.history, indent=1))
         return TrainResult(self.out, done if self.start < cfg.steps else cfg.steps, self.elapsed,
                            self.history)
 
@@ -320,6 +346,7 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
     torch.manual_seed(cfg.seed)
     model = VecSetVAE(model_config).to(device)
     train_set = PairDataset(data_root, "train", limit=cfg.n_pairs)
+    progress = progress and rank_and_world()[0] == 0
     train_data = VAETrainingData(train_set, progress=progress)
     held_data = VAETrainingData(PairDataset(data_root, "heldout", limit=cfg.n_pairs), progress=progress)
     data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
@@ -332,8 +359,8 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
         run.resume()
 
     def step_loss(rng, gen):
-        batch = train_data.batch(rng, cfg.batch_size, model_config.n_points, cfg.n_sdf_queries,
-                                 cfg.near_fraction, cfg.fine_fraction)
+        batch = keep_local(train_data.batch(rng, cfg.batch_size, model_config.n_points,
+                                            cfg.n_sdf_queries, cfg.near_fraction, cfg.fine_fraction))
         batch = {k: v.to(device) for k, v in batch.items()}
         loss, l1, kl, _ = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
         return loss, float(l1.detach()), {"kl": float(kl.detach())}

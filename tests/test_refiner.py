@@ -135,7 +135,8 @@ def test_evaluate_flow_reports_all_rows(flow, smoke_vae, smoke_pairs):
     js = rep.as_json()
     assert js["n_shapes"] >= 1
     for row in ("refined", "coarse", "vae_coarse"):
-        assert set(js[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency"}
+        assert set(js[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency", "chamfer_l2",
+                                "fscore_02"}
         assert all(np.isfinite(v) for v in js[row].values())
 
 
@@ -185,7 +186,8 @@ def test_train_flow_and_eval_flow_cli(smoke_vae, smoke_pairs, tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["n_shapes"] == 1
     for row in ("refined", "coarse", "vae_coarse"):
-        assert set(report[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency"}
+        assert set(report[row]) == {"iou", "chamfer_l1", "fscore", "normal_consistency", "chamfer_l2",
+                                    "fscore_02"}
     rc = main(["eval-flow", "--ckpt", str(tmp_path / "missing.pt"), "--vae", str(vae_path),
                "--data", str(smoke_pairs), "--json"])
     err = capsys.readouterr().err

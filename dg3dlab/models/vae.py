@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from dg3dlab.distributed import randn_local, spawn_local
 from dg3dlab.geometry.sampling import two_stage_downsample
 from dg3dlab.models.attention import (CrossAttentionBlock, LocalCrossAttentionBlock,
                                       SelfAttentionBlock, knn_mask)
@@ -145,7 +146,7 @@ class VecSetVAE(nn.Module):
         spawned from it); ``None`` draws fresh randomness (training-time augmentation).
         """
         m = self.config.n_tokens
-        streams = np.random.SeedSequence(seed).spawn(points.shape[0])
+        streams = spawn_local(seed, points.shape[0])   # item i of a global batch: stream i
         cloud = points.detach().to("cpu", torch.float32).numpy()                # (B, N, 3)
         index = np.stack([two_stage_downsample(cloud[b], m, self.config.oversample,
                                                seed=np.random.default_rng(streams[b]))
@@ -181,7 +182,7 @@ class VecSetVAE(nn.Module):
         mean, logvar = moments.chunk(2, dim=-1)                                 # 2 × (B, M, C)
         logvar = logvar.clamp(*LOGVAR_RANGE)                                    # (B, M, C)
         if sample:
-            eps = torch.randn(mean.shape, generator=generator, device=mean.device,
+            eps = randn_local(mean.shape, generator=generator, device=mean.device,
                               dtype=mean.dtype)                                 # (B, M, C)
             z = mean + torch.exp(0.5 * logvar) * eps                            # (B, M, C)
         else:
