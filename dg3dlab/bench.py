@@ -113,6 +113,7 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     import os
 
     from . import bench_models as bm
+    from .hardware import native_bf16, training_precision
 
     def say(msg):
         if progress:
@@ -136,6 +137,7 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     nn = next(r for r in rows if r.name.startswith("nn "))
     result = {
         "threads": torch.get_num_threads(), "cpus": os.cpu_count(), "quick": quick,
+        "native_bf16": native_bf16("cpu"), "training_precision": training_precision("cpu", True),
         "refine_seconds": refine.get("refine_seconds"),
         "refine_baseline_dense_seconds": refine.get("refine_dense_seconds"),
         "refine_stages_seconds": refine.get("stages"),
@@ -161,7 +163,8 @@ def format_summary(result: dict) -> str:
                           for r in result["rows"]]), ""]
     peaks = result["matmul_peak_flops"]
     lines.append(f"matmul peak: fp32 {peaks['fp32'] / 1e9:.0f} GFLOP/s, bf16 {peaks['bf16'] / 1e9:.0f} GFLOP/s "
-                 f"({result['threads']} threads)")
+                 f"({result['threads']} threads); native bf16: {'yes' if result['native_bf16'] else 'no'}, "
+                 f"so training runs in {result['training_precision']}")
     for name, d in result["train_detail"].items():
         lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {d['mfu_bf16']:.3f}, "
                      f"fp32 {d['mfu_fp32']:.3f}")

@@ -141,7 +141,7 @@ def cmd_train_vae(args) -> int:
         "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
         "commit": git_commit(), "preset": args.preset, "device": args.device, "processes": world,
         "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
-        "steps": result.steps, "train_seconds": round(result.seconds, 1),
+        "steps": result.steps, "train_seconds": round(result.seconds, 1), "precision": result.precision,
         "final_heldout_batch": result.final, "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")
@@ -236,7 +236,7 @@ def cmd_train_flow(args) -> int:
         "command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
         "commit": git_commit(), "preset": args.preset, "variant": args.variant,
         "device": args.device, "processes": world, "vae": str(vae_ckpt), "seed": cfg.seed, "steps": result.steps,
-        "train_seconds": round(result.seconds, 1), "final_heldout_latents": result.final,
+        "train_seconds": round(result.seconds, 1), "precision": result.precision, "final_heldout_latents": result.final,
         "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")

@@ -22,6 +22,7 @@ from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from .data.pairs import PairDataset
 from .distributed import batch_shard, keep_local, mean_over_processes, randn_local, rank_and_world
 from .errors import CheckpointError, DataError
+from .hardware import training_precision
 from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
 
 
@@ -186,6 +187,7 @@ class TrainResult:
     steps: int
     seconds: float
     history: list[dict] = field(default_factory=list)
+    precision: str = "fp32"   # what the steps ran in ('bf16' only where the hardware has it)
 
     @property
     def final(self) -> dict:
@@ -233,6 +235,8 @@ class TrainingRun:
                                      betas=(0.9, 0.99))
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lambda s: lr_factor(s, cfg))
         self.start, self.history, self.elapsed = 0, [], 0.0
+        # bf16 only where the hardware has it: emulated bf16 is ~2× slower than fp32
+        self.precision = training_precision(device, cfg.bf16)
 
     def resume(self) -> None:
         """Continue from the state file, if there is one and it was made with the same identity."""
@@ -262,7 +266,7 @@ class TrainingRun:
         dict of instant values to log); ``evaluate()`` → dict of held-out numbers."""
         cfg, model = self.cfg, self.model
         autocast = torch.autocast("cpu" if str(self.device).startswith("cpu") else "cuda",
-                                  dtype=torch.bfloat16, enabled=cfg.bf16)
+                                  dtype=torch.bfloat16, enabled=self.precision == "bf16")
         rank, world = rank_and_world()
         main = rank == 0
         step_fn = _StepModule(model, step_loss)
@@ -297,7 +301,8 @@ class TrainingRun:
                 bar.update(1)
                 bar.set_postfix({loss_name: f"{running:.4f}", **{k: f"{v:.3f}" for k, v in instant.items()}})
             if main and (done % cfg.eval_every == 0 or done == cfg.steps):
-                record = {"step": done, "seconds": round(self.elapsed, 1), loss_name: running,
+                record = {"step": done, "seconds": round(self.elapsed, 1), "precision": self.precision,
+                          loss_name: running,
                           **instant, "lr": self.sched.get_last_lr()[0], **evaluate()}
                 self.history.append(record)
                 if bar is not None:
@@ -316,7 +321,7 @@ class TrainingRun:
         if main:
             atomic_write_text(self.out.with_suffix(".history.json"), json.dumps(self.history, indent=1))
         return TrainResult(self.out, done if self.start < cfg.steps else cfg.steps, self.elapsed,
-                           self.history)
+                           self.history, self.precision)
 
 
 def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[VecSetVAE, dict]:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import nbformat
 from nbclient import NotebookClient
+from nbclient.exceptions import CellTimeoutError
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -31,6 +32,8 @@ def main() -> int:
     ap.add_argument("--only", default=None, help="comma-separated notebook number prefixes")
     ap.add_argument("--out", default=str(REPO / "results" / "notebook_times.json"))
     ap.add_argument("--executed", default=None, help="also save the executed notebooks in this folder")
+    ap.add_argument("--cell-timeout", type=int, default=300, help="seconds one cell may take")
+    ap.add_argument("--attempts", type=int, default=3, help="runs of a notebook whose cell timed out")
     args = ap.parse_args()
     mode = "smoke" if args.smoke else "classroom"
     os.environ["DG3DLAB_SMOKE"] = "1" if args.smoke else "0"
@@ -42,12 +45,24 @@ def main() -> int:
     out = Path(args.out)
     record = json.loads(out.read_text()) if out.exists() else {}
     for path in notebooks:
-        nb = nbformat.read(path, as_version=4)
-        t0 = time.perf_counter()
-        NotebookClient(nb, timeout=900, kernel_name="python3",
-                       resources={"metadata": {"path": str(path.parent)}}).execute()
+        # A kernel client now and then never hears a finished cell's reply (a known race in
+        # jupyter_client / nbclient, kernel idle, client waiting): a cell that takes longer than
+        # the whole notebook's 5-minute budget is taken as that, and the notebook run again.
+        for attempt in range(1, args.attempts + 1):
+            nb = nbformat.read(path, as_version=4)
+            t0 = time.perf_counter()
+            try:
+                NotebookClient(nb, timeout=args.cell_timeout, kernel_name="python3",
+                               resources={"metadata": {"path": str(path.parent)}}).execute()
+                break
+            except CellTimeoutError:
+                print(f"{path.stem}: a cell ran past {args.cell_timeout} s (attempt {attempt})", flush=True)
+        else:
+            print(f"{path.stem}: gave up after {args.attempts} attempts", flush=True)
+            return 1
         seconds = time.perf_counter() - t0
-        record.setdefault(mode, {})[path.stem] = {"seconds": round(seconds, 1), "commit": git_commit(),
+        record.setdefault(mode, {})[path.stem] = {"seconds": round(seconds, 1), "attempt": attempt,
+                                                  "commit": git_commit(),
                                                   "machine": machine(),
                                                   "date": time.strftime("%Y-%m-%d %H:%M")}
         print(f"{path.stem:<40s} {seconds:7.1f} s ({mode})", flush=True)

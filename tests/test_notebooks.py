@@ -40,7 +40,12 @@ def test_notebook_runs_headless_in_smoke_mode(notebook):
     env["DG3DLAB_SMOKE"] = "1"
     cmd = [sys.executable, "-m", "pytest", "--nbmake", "--nbmake-timeout=120", "-q",
            "-p", "no:cacheprovider", str(notebook.relative_to(REPO))]
-    out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+    for _attempt in range(2):
+        out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
+        # A kernel client now and then never hears a finished cell's reply (a jupyter_client race:
+        # kernel idle, client waiting) and the cell "times out": that alone earns one more run.
+        if out.returncode == 0 or not re.search(r"(?i)timeout|timed out", out.stdout + out.stderr):
+            break
     assert out.returncode == 0, f"{' '.join(cmd)} failed (rc={out.returncode}):\n{out.stdout[-6000:]}\n{out.stderr[-3000:]}"
 
 
@@ -51,6 +56,16 @@ def test_notebook_is_committed_without_outputs(notebook):
              and (cell.get("outputs") or cell.get("execution_count") is not None)]
     assert not dirty, f"{notebook.name}: code cells {dirty} have outputs or execution counts; strip them"
     assert "widgets" not in nb.get("metadata", {}), f"{notebook.name}: saved widget state; strip it"
+
+
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
+def test_notebook_does_not_defer_clearing_an_output_widget(notebook):
+    # Output.clear_output(wait=True) inside a widget callback stalls a headless nbclient run until
+    # the cell timeout (120 s in 03_token_matching, measured; forever once): clear at once instead.
+    code = "".join(c["source"] if isinstance(c["source"], str) else "".join(c["source"])
+                   for c in json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+                   if c["cell_type"] == "code")
+    assert not re.search(r"clear_output\(\s*wait\s*=\s*True", code), notebook.name
 
 
 # ------------------------------------------------------------------------------ viewer

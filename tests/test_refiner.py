@@ -215,3 +215,16 @@ def test_refine_demo_writes_meshes_picture_and_metrics(flow, smoke_vae, tmp_path
         assert set(row["refined"]) == set(row["coarse"]) == {"chamfer_l1", "fscore", "iou",
                                                              "normal_consistency"}
     assert "refined" in result.summary()
+
+
+def test_refined_mesh_is_identical_for_the_same_seed(flow, smoke_vae):
+    refiner, _ = build_refiner_from_checkpoint(flow.checkpoint, smoke_vae[0])
+    mesh = trimesh.creation.icosphere(3, radius=0.4)
+    settings = RefineSettings(steps=2, resolution=24, noise_level=50, seed=7)
+    a, b = (refine_mesh(refiner, smoke_vae[0], mesh, settings=settings) for _ in range(2))
+    np.testing.assert_array_equal(a.refined.vertices, b.refined.vertices)
+    np.testing.assert_array_equal(a.refined.faces, b.refined.faces)
+    # the seed matters: it picks the surface samples, the query points and the augmentation noise
+    c = refine_mesh(refiner, smoke_vae[0], mesh, settings=replace(settings, seed=8))
+    assert (a.refined.vertices.shape != c.refined.vertices.shape
+            or not np.array_equal(a.refined.vertices, c.refined.vertices))

@@ -238,7 +238,28 @@ def validate_mesh(mesh: trimesh.Trimesh, name: str = "mesh",
         raise DegenerateMeshError(f"{name}: all {len(faces)} faces are degenerate (zero area)")
     out = trimesh.Trimesh(vertices, faces[keep], process=False)
     out.remove_unreferenced_vertices()
-    return out
+    return orient_outward(out)
+
+
+def signed_volume(mesh: trimesh.Trimesh) -> float:
+    """Σ det(v0, v1, v2) / 6 over the faces, about the bounding-box centre: the enclosed volume
+    of a closed surface, positive when its faces wind counter-clockwise seen from outside."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    v = v - (v.min(0) + v.max(0)) / 2
+    tri = v[np.asarray(mesh.faces)]
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+def orient_outward(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Flip every face of a mesh wound inside-out (negative signed volume), so normals point out.
+
+    Surface normals feed the VAE's encoder: an inside-out file would otherwise read as a
+    different shape. Open sheets (no enclosed volume to speak of) are left as they are.
+    """
+    extent = float(np.ptp(mesh.vertices, axis=0).max())
+    if signed_volume(mesh) < -1e-6 * extent ** 3:
+        return trimesh.Trimesh(mesh.vertices, np.asarray(mesh.faces)[:, ::-1].copy(), process=False)
+    return mesh
 
 
 def normalize_mesh(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, Normalization]:

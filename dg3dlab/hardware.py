@@ -1,0 +1,51 @@
+"""What the machine can compute fast: native bfloat16, and the precision training should use.
+
+bfloat16 autocast pays only where the hardware multiplies bf16 natively — NVIDIA GPUs from
+Ampere on, x86 CPUs with AVX512-BF16 or AMX, Arm CPUs with the BF16 extension. Elsewhere
+PyTorch emulates it: on a 2-core AVX-512 Xeon without AVX512-BF16 the classroom VAE step took
+2.9 s in bf16 against 1.4 s in fp32 (on one with AMX: 0.46 s against 0.67 s). So ``bf16=True``
+in a training config means "bf16 where it is native"; ``DG3DLAB_BF16=1`` / ``=0`` forces it.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import platform
+from pathlib import Path
+
+_X86_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+@functools.lru_cache(maxsize=None)
+def cpu_flags() -> frozenset[str]:
+    """The CPU feature flags of /proc/cpuinfo (empty where there is none, e.g. macOS)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):   # x86 / Arm
+            return frozenset(value.split())
+    return frozenset()
+
+
+def native_bf16(device: str = "cpu") -> bool:
+    """True when ``device`` computes bfloat16 in hardware (``DG3DLAB_BF16`` overrides)."""
+    forced = os.environ.get("DG3DLAB_BF16")
+    if forced in ("0", "1"):
+        return forced == "1"
+    if str(device).startswith("cuda"):
+        import torch
+
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    flags = cpu_flags()
+    if platform.machine().lower() in ("arm64", "aarch64"):
+        return "bf16" in flags
+    return any(f in flags for f in _X86_BF16_FLAGS)
+
+
+def training_precision(device: str, want_bf16: bool) -> str:
+    """'bf16' when asked for and native on ``device``, else 'fp32'."""
+    return "bf16" if want_bf16 and native_bf16(device) else "fp32"
