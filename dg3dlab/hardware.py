@@ -9,6 +9,7 @@ in a training config means "bf16 where it is native"; ``DG3DLAB_BF16=1`` / ``=0`
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import platform
@@ -49,3 +50,20 @@ def native_bf16(device: str = "cpu") -> bool:
 def training_precision(device: str, want_bf16: bool) -> str:
     """'bf16' when asked for and native on ``device``, else 'fp32'."""
     return "bf16" if want_bf16 and native_bf16(device) else "fp32"
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Run the block with ``n`` intra-op threads (then restore): tiny models lose to threading.
+
+    A 2-D toy flow step (128-wide MLP, batch 256) took 15 ms with 2 threads and 5.8 ms with one on
+    a 2-core machine: splitting a 256 × 128 matmul costs more in synchronisation than it saves.
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from .flow import Trajectory, euler, flow_matching_loss, interpolate
+from .hardware import torch_threads
 from .models.embedding import FourierEmbedding
 
 
@@ -83,8 +84,9 @@ class ToyRun:
         """Integrate from the coarse points (data path) or from noise (noise path)."""
         self.model.eval()
         # flow.euler works on (B, M, C); the toy's points are (B, 2): add and drop a token axis
-        traj = euler(lambda z, t: self.model(z[:, 0], t)[:, None], self.source(coarse, seed)[:, None],
-                     steps)
+        with torch_threads(1):
+            traj = euler(lambda z, t: self.model(z[:, 0], t)[:, None],
+                         self.source(coarse, seed)[:, None], steps)
         return Trajectory(traj.states[:, :, 0], traj.times)
 
 
@@ -92,6 +94,11 @@ def train_toy(path: str, cfg: ToyConfig = ToyConfig(), progress: bool = False) -
     """Train the toy flow of ``path`` ("data" or "noise"); deterministic for a given seed."""
     if path not in ("data", "noise"):
         raise ValueError("path must be 'data' or 'noise'")
+    with torch_threads(1):   # far too small a model to split over cores (hardware.torch_threads)
+        return _train_toy(path, cfg, progress)
+
+
+def _train_toy(path: str, cfg: ToyConfig, progress: bool) -> ToyRun:
     torch.manual_seed(cfg.seed)
     model = ToyVelocity(cfg.hidden)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
