@@ -59,13 +59,29 @@ def test_notebook_is_committed_without_outputs(notebook):
 
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
-def test_notebook_does_not_defer_clearing_an_output_widget(notebook):
-    # Output.clear_output(wait=True) inside a widget callback stalls a headless nbclient run until
-    # the cell timeout (120 s in 03_token_matching, measured; forever once): clear at once instead.
+def test_notebook_plots_into_headless_safe_output_widgets(notebook):
+    # A widget-capturing cell now and then stalls a headless nbclient run until the cell timeout
+    # (03_token_matching: 120 s, and "forever" once, in 2 of 4 runs; 0 of 3 with widget_output).
     code = "".join(c["source"] if isinstance(c["source"], str) else "".join(c["source"])
                    for c in json.loads(notebook.read_text(encoding="utf-8"))["cells"]
                    if c["cell_type"] == "code")
+    assert not re.search(r"widgets\.Output\(", code), f"{notebook.name}: use viz.viewer.widget_output()"
     assert not re.search(r"clear_output\(\s*wait\s*=\s*True", code), notebook.name
+
+
+def test_widget_output_passes_output_through_when_headless(monkeypatch, capsys):
+    from dg3dlab.viz import viewer
+
+    monkeypatch.setenv("DG3DLAB_STATIC", "1")
+    out = viewer.widget_output()
+    with out:
+        print("seen in the cell")
+    out.clear_output()
+    assert "seen in the cell" in capsys.readouterr().out and out.outputs == ()
+    monkeypatch.setenv("DG3DLAB_STATIC", "0")
+    monkeypatch.setenv("DG3DLAB_SMOKE", "0")
+    monkeypatch.setattr(viewer, "pick_backend", lambda: "html")   # as in a live JupyterLab
+    assert type(viewer.widget_output()).__name__ == "Output"
 
 
 # ------------------------------------------------------------------------------ viewer

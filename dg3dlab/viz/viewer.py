@@ -444,3 +444,28 @@ _VIEWER_JS = r"""(function () {
   window.addEventListener("resize", redraw);
   redraw();
 })();"""
+
+
+# ------------------------------------------------------------------------------ widget output
+
+def widget_output():
+    """An ``ipywidgets.Output`` for a slider's plots: captures them in a live JupyterLab, and in a
+    headless run (nbclient, nbmake, ``DG3DLAB_STATIC=1``) lets them through to the cell instead.
+
+    Why: a headless client now and then never hears a widget-capturing cell finish (kernel idle,
+    client waiting until its cell timeout; measured 120 s and "forever" on notebook 03). Nobody
+    moves a slider there, so capturing buys nothing.
+    """
+    import ipywidgets as widgets
+
+    class _PassThroughOutput(widgets.Output):
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def clear_output(self, *args, **kwargs):
+            pass
+
+    return widgets.Output() if pick_backend() != "static" else _PassThroughOutput()
