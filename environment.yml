@@ -13,6 +13,7 @@ dependencies:
       - fpsample>=0.3
       - libigl>=2.5
       - embreex>=2.17
+      - rtree>=1.2
       - scikit-image>=0.22
       - kornia>=0.7
       - pyvista>=0.44

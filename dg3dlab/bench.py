@@ -167,7 +167,7 @@ def format_summary(result: dict) -> str:
                  f"so training runs in {result['training_precision']}")
     for name, d in result["train_detail"].items():
         lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {d['mfu_bf16']:.3f}, "
-                     f"fp32 {d['mfu_fp32']:.3f}")
+                     f"fp32 {d['mfu_fp32']:.3f} (training uses {d.get('precision_used', 'bf16')})")
     if result["refine_stages_seconds"]:
         lines.append("refine stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result["refine_stages_seconds"].items()))
     for name, d in result["scaling"].items():

@@ -94,6 +94,8 @@ def _dit_step_fn(bf16: bool):
 
 def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow], dict]:
     """Classroom VAE and DiT steps (batch 8, bf16 autocast as trained) vs fp32; MFU of each."""
+    from .hardware import training_precision
+
     torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
     rows, mfu = [], {}
     repeat = 2 if quick else 3
@@ -106,9 +108,14 @@ def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow]
         t32 = best_of(step32, repeat)
         flops = count_flops(fb32)
         rows.append(BenchRow(f"{name} classroom train step, bf16 autocast", t16, "fp32", t32, 1))
+        used = training_precision("cpu", True)
         mfu[name] = {"flops_per_step": flops, "bf16_seconds": t16, "fp32_seconds": t32,
-                     "mfu_bf16": flops / t16 / peaks["bf16"], "mfu_fp32": flops / t32 / peaks["fp32"]}
-    best = max(max(v["mfu_bf16"], v["mfu_fp32"]) for v in mfu.values())
+                     "mfu_bf16": flops / t16 / peaks["bf16"], "mfu_fp32": flops / t32 / peaks["fp32"],
+                     "precision_used": used}
+        mfu[name]["mfu_used"] = mfu[name][f"mfu_{used}"]
+    # The MFU that counts is the one of the precision training really uses on this machine: an
+    # emulated bf16 step can look "efficient" against an emulated (slow) bf16 peak yet be slower.
+    best = max(v["mfu_used"] for v in mfu.values())
     return rows, {"per_model": mfu, "best": best}
 
 
@@ -172,7 +179,7 @@ def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:
     stages[f"flow ({settings.steps} Euler steps)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     fn = vae.sdf_function(traj.final / refiner.latent_scale, enc.query_points)
-    values = evaluate_grid_narrow_band(fn, 64, settings.narrow_band)
+    values, _ = evaluate_grid_narrow_band(fn, 64, band=settings.narrow_band)
     stages["decode 64^3 (narrow band)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     marching_cubes(values)

@@ -23,7 +23,9 @@ def test_matmul_peak_is_a_plausible_rate():
 def test_summary_reports_targets_met_and_missed():
     row = BenchRow("nn 2048 into 20480 (cKDTree)", 0.004, "torch.cdist", 0.04, 2048)
     result = {"rows": [row.as_dict()], "matmul_peak_flops": {"fp32": 1e11, "bf16": 4e11}, "threads": 2,
-              "train_detail": {"VAE": {"flops_per_step": 2e10, "mfu_bf16": 0.05, "mfu_fp32": 0.2}},
+              "native_bf16": False, "training_precision": "fp32",
+              "train_detail": {"VAE": {"flops_per_step": 2e10, "mfu_bf16": 0.05, "mfu_fp32": 0.2,
+                                       "precision_used": "fp32", "mfu_used": 0.2}},
               "refine_stages_seconds": {"encode": 0.1}, "peak_memory_mib": 900.0, "seconds": 50.0,
               "scaling": {"tokens_M": {"values": [64, 128], "seconds": [0.1, 0.2], "loglog_slope": 1.0}},
               "targets": {"nn_match_ms": {"target": "<= 10", "value": 4.0, "met": True},
@@ -31,4 +33,5 @@ def test_summary_reports_targets_met_and_missed():
     text = format_summary(result)
     assert "10.0x" in text and "target nn_match_ms <= 10: 4 met" in text
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
+    assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
     assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_queries_per_s"}
