@@ -66,8 +66,11 @@ def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
     with torch.no_grad():
         mesh = decode_mesh(vae, enc.z, CFG.resolution, enc.query_points, 0.04)
     untrained = json.loads((smoke_suite / "runs" / "no-train-s1" / "result.json").read_text())
+    # The flow scales the latent by latent_scale and back (z·s/s is z only to the last bit), so a
+    # marching-cubes vertex can move: 2.3e-4 in normal consistency on one machine; a wrong path
+    # (not the identity, another shape, another decode) moves every metric by percent.
     assert untrained["metrics"]["per_shape"][0] == pytest.approx(
-        metric_row(mesh, pair.fine_mesh, inside, CFG.n_points, 0), rel=1e-4)
+        metric_row(mesh, pair.fine_mesh, inside, CFG.n_points, 0), rel=2e-3)
 
 
 def test_bad_rows_give_one_line_error(smoke_suite, capsys):
