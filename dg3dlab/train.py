@@ -225,9 +225,6 @@ class TrainingRun:
 
     def __init__(self, out: str | Path, kind: str, model: torch.nn.Module, cfg, identity: dict,
                  info: dict, device: str = "cpu"):
-        # Denormal floats are ~100× slower on x86 CPUs; zero-initialised layers (the DiT's
-        # gates) drive Adam's second moments there: flushing made a flow step 4× faster.
-        torch.set_flush_denormal(True)
         self.out, self.spath = Path(out), state_path(Path(out))
         self.kind, self.model, self.cfg, self.device = kind, model, cfg, device
         self.identity, self.info = identity, info
@@ -264,6 +261,16 @@ class TrainingRun:
             stop_after: int | None = None, desc: str = "train") -> TrainResult:
         """``step_loss(rng, gen)`` → (loss to minimise, value to smooth and log as ``loss_name``,
         dict of instant values to log); ``evaluate()`` → dict of held-out numbers."""
+        # Denormal floats are ~100× slower on x86 CPUs; zero-initialised layers (the DiT's
+        # gates) drive Adam's second moments there: flushing made a flow step 4× faster. The
+        # flag is process-wide CPU state (numpy sees it too), so it holds only while training.
+        torch.set_flush_denormal(True)
+        try:
+            return self._loop(step_loss, evaluate, loss_name, progress, stop_after, desc)
+        finally:
+            torch.set_flush_denormal(False)
+
+    def _loop(self, step_loss, evaluate, loss_name, progress, stop_after, desc) -> TrainResult:
         cfg, model = self.cfg, self.model
         autocast = torch.autocast("cpu" if str(self.device).startswith("cpu") else "cuda",
                                   dtype=torch.bfloat16, enabled=self.precision == "bf16")

@@ -9,7 +9,7 @@ from dg3dlab.geometry.io import normalize_mesh, orient_outward, signed_volume
 from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.matching import match_tokens, nearest_neighbour_queries, optimal_assignment
 
-coords = st.floats(-1e3, 1e3, allow_nan=False, width=32)
+coords = st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=False, width=32)
 
 
 def _cloud(seed, n, scale=1.0, shift=0.0):

@@ -34,7 +34,8 @@ def _weights(path):
 def test_training_writes_weights_state_and_history(trained):
     assert trained.checkpoint.exists() and state_path(trained.checkpoint).exists()
     assert [h["step"] for h in trained.history] == [6, 12]
-    assert all(np.isfinite(v) for h in trained.history for v in h.values())
+    assert all(np.isfinite(v) for h in trained.history for v in h.values() if not isinstance(v, str))
+    assert {h["precision"] for h in trained.history} <= {"fp32", "bf16"}
     assert trained.checkpoint.with_suffix(".history.json").exists()
 
 
@@ -111,3 +112,11 @@ def test_reconstruct_and_token_subset(trained, pairs):
     _mesh, kept = decode_token_subset(model, pair.fine_points, pair.fine_normals,
                                       keep=lambda q: (q > 0).all(axis=1), resolution=24)
     assert len(kept) < MODEL.n_tokens and (kept > 0).all()
+
+
+def test_training_leaves_denormals_alone_afterwards(trained, pairs, tmp_path):
+    # flush-to-zero is process-wide CPU state: it must not outlive the training loop
+    tiny = np.array([1e-310])                     # a subnormal float64
+    model_cfg, train_cfg = vae_presets("smoke")
+    train_vae(tmp_path / "v.pt", model_cfg, replace(train_cfg, steps=2), pairs, progress=False)
+    assert (tiny * 1.0)[0] != 0.0 and torch.tensor([1e-40])[0].item() != 0.0
