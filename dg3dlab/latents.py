@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,7 +85,7 @@ def _load(path: Path, vae_id: str, strategy: str, split: str) -> LatentPairs | N
                           "vae_id": vae_id}:
                 return None
             arrays = {k: f[k] for k in f.files if k != "header"}
-    except (OSError, ValueError, KeyError, EOFError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):   # damaged: rebuild it
         return None
     return LatentPairs(strategy=strategy, split=split, vae_id=vae_id, **arrays)
 

@@ -46,10 +46,13 @@ def test_latent_cache_is_written_once_and_reused(smoke_vae, smoke_pairs):
     assert first.images.dtype == np.uint8 and first.images.ndim == 4
     fresh = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False, use_cache=False)
     np.testing.assert_allclose(fresh.z1, first.z1, atol=1e-6)
-    # A damaged cache file is rebuilt, not trusted.
-    files[0].write_bytes(b"garbage")
-    rebuilt = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
-    np.testing.assert_allclose(rebuilt.z1, first.z1, atol=1e-6)
+    # A damaged cache file is rebuilt, not trusted: garbage, or a file cut short (a killed writer
+    # on a file system without atomic rename, a full disk).
+    whole = files[0].read_bytes()
+    for damaged in (b"garbage", whole[: len(whole) // 2], whole[:-40]):
+        files[0].write_bytes(damaged)
+        rebuilt = encode_pairs(vae, smoke_pairs, "train", "nn", progress=False)
+        np.testing.assert_allclose(rebuilt.z1, first.z1, atol=1e-6)
 
 
 def test_matching_strategies_give_different_coarse_latents(smoke_vae, smoke_pairs):
