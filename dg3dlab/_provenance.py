@@ -17,21 +17,10 @@ def git_commit() -> str:
         return "unknown"
 
 
-def cpu_model() -> str:
-    """The CPU's model name (Linux /proc/cpuinfo; else what ``platform`` knows)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return " ".join(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def machine() -> str:
     """E.g. 'x86_64 2 cores, Linux, Intel(R) Xeon(R) Processor @ 2.00GHz, no native bf16': timings
     from machines with and without native bf16 differ by ~2× (see :mod:`dg3dlab.hardware`)."""
-    from .hardware import native_bf16
+    from .hardware import cpu_model, native_bf16
 
     bf16 = "native bf16" if native_bf16("cpu") else "no native bf16"
     return f"{platform.machine()} {os.cpu_count()} cores, {platform.system()}, {cpu_model()}, {bf16}"

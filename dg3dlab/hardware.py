@@ -19,17 +19,27 @@ _X86_BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
 @functools.lru_cache(maxsize=None)
-def cpu_flags() -> frozenset[str]:
-    """The CPU feature flags of /proc/cpuinfo (empty where there is none, e.g. macOS)."""
+def cpuinfo_field(*keys: str) -> str | None:
+    """The first of ``keys`` in /proc/cpuinfo, e.g. 'flags' (None where there is none, e.g. macOS)."""
     try:
         text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        return frozenset()
+        return None
     for line in text.splitlines():
         key, _, value = line.partition(":")
-        if key.strip() in ("flags", "Features"):   # x86 / Arm
-            return frozenset(value.split())
-    return frozenset()
+        if key.strip() in keys:
+            return value.strip()
+    return None
+
+
+def cpu_flags() -> frozenset[str]:
+    """The CPU feature flags (x86 'flags', Arm 'Features'); empty where unknown."""
+    return frozenset((cpuinfo_field("flags", "Features") or "").split())
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux /proc/cpuinfo; else what ``platform`` knows)."""
+    return " ".join((cpuinfo_field("model name") or "").split()) or platform.processor() or "unknown CPU"
 
 
 def native_bf16(device: str = "cpu") -> bool:

@@ -20,7 +20,8 @@ import torch
 from ._atomic import atomic_write_text
 from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from .data.pairs import PairDataset
-from .distributed import batch_shard, keep_local, mean_over_processes, randn_local, rank_and_world
+from .distributed import (batch_shard, is_main_process, keep_local, mean_over_processes, randn_local,
+                          rank_and_world)
 from .errors import CheckpointError, DataError
 from .hardware import training_precision
 from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
@@ -358,7 +359,7 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
     torch.manual_seed(cfg.seed)
     model = VecSetVAE(model_config).to(device)
     train_set = PairDataset(data_root, "train", limit=cfg.n_pairs)
-    progress = progress and rank_and_world()[0] == 0
+    progress = progress and is_main_process()
     train_data = VAETrainingData(train_set, progress=progress)
     held_data = VAETrainingData(PairDataset(data_root, "heldout", limit=cfg.n_pairs), progress=progress)
     data_info = {"root": str(data_root), "n_train": len(train_data), "n_heldout": len(held_data),
