@@ -126,13 +126,14 @@ def cmd_train_vae(args) -> int:
 
     from . import distributed
 
-    model_cfg, train_cfg = vae_presets(args.preset, args.steps)
+    model_cfg, train_cfg = vae_presets(args.preset, args.steps, args.lr)
     rank, world = distributed.setup(args.device)   # (0, 1) unless launched by torchrun
     with distributed.main_process_first():
         root = _pairs_for(train_cfg.data_preset, train_cfg.n_pairs, train_cfg.data_seed, args.data,
                           args.workers, args.quiet or rank > 0)
     result = train_vae(args.out, model_cfg, train_cfg, root, resume=args.resume,
-                       device=args.device, progress=not args.quiet, preset=args.preset)
+                       device=args.device, progress=not args.quiet, preset=args.preset,
+                       init=args.init)
     if rank > 0:
         return 0
     from ._provenance import git_commit, machine
@@ -142,10 +143,23 @@ def cmd_train_vae(args) -> int:
         "commit": git_commit(), "preset": args.preset, "device": args.device, "processes": world,
         "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
         "steps": result.steps, "train_seconds": round(result.seconds, 1), "precision": result.precision,
+        "lr": train_cfg.lr, "init": _init_record(args.init),
         "final_heldout_batch": result.final, "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")
     return 0
+
+
+def _init_record(init: str | None) -> dict | None:
+    """Where a warm-started run began: the start checkpoint and its own manifest (its command,
+    commit, steps), so a fine-tuned checkpoint's whole recipe stays on record."""
+    if init is None:
+        return None
+    start = Path(init).with_suffix(".manifest.json")
+    held = json.loads(start.read_text()) if start.exists() else {}
+    return {"checkpoint": _relative(Path(init)),
+            **{k: held[k] for k in ("command", "commit", "steps", "train_seconds", "lr", "init",
+                                    "machine") if k in held}}
 
 
 def _update_manifest(ckpt: Path, fields: dict) -> Path:
@@ -454,6 +468,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
     s.add_argument("--steps", type=_positive_int, default=None, help="override the preset's steps")
     s.add_argument("--resume", action="store_true", help="continue from the saved state")
+    s.add_argument("--init", default=None, metavar="CKPT",
+                   help="warm-start from this VAE checkpoint's weights (fine-tuning; same architecture)")
+    s.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
     s.add_argument("--data", default=None, help="pair folder (default: made under runs/)")
     s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     s.add_argument("--workers", type=_positive_int, default=2, help="processes for pair generation")

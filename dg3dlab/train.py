@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from ._atomic import atomic_write_text
-from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint
+from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint, weights_digest
 from .data.pairs import PairDataset
 from .distributed import (batch_shard, is_main_process, keep_local, mean_over_processes, randn_local,
                           rank_and_world)
@@ -348,16 +348,28 @@ def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[Ve
 def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainConfig,
               data_root: str | Path, resume: bool = False, device: str = "cpu",
               progress: bool = True, preset: str | None = None,
-              stop_after: int | None = None) -> TrainResult:
+              stop_after: int | None = None, init: str | Path | None = None) -> TrainResult:
     """Train a VAE on the pairs in ``data_root``; write weights to ``out`` and state beside it.
 
     With ``resume`` the run continues from ``state_path(out)`` (same configs required) and
     gives exactly the numbers an uninterrupted run would have given. ``stop_after`` ends this
     run early after that many total steps (with a checkpoint) — a controlled interruption.
+    ``init`` warm-starts from the weights of a VAE checkpoint with the same model config
+    (fine-tuning: fresh optimiser and schedule); its file digest becomes part of the run's
+    identity, so a resume from another start point is refused.
     """
     cfg = train_config
     torch.manual_seed(cfg.seed)
     model = VecSetVAE(model_config).to(device)
+    init_info = None
+    if init is not None:
+        start, payload = build_vae_from_checkpoint(init, device=device)
+        if start.config != model_config:
+            raise CheckpointError(f"{init}: its model config differs from this preset's; "
+                                  "--init needs the same architecture")
+        model.load_state_dict(start.state_dict())
+        model.train()
+        init_info = {"path": str(init), "model_sha256": weights_digest(start), "steps": payload.get("step")}
     train_set = PairDataset(data_root, "train", limit=cfg.n_pairs)
     progress = progress and is_main_process()
     train_data = VAETrainingData(train_set, progress=progress)
@@ -366,7 +378,8 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
                  "manifest_seed": train_set.manifest["seed"],
                  "config_digest": train_set.manifest["config_digest"]}
     run = TrainingRun(out, "vae", model, cfg,
-                      identity={"model_config": asdict(model_config), "train_config": asdict(cfg)},
+                      identity={"model_config": asdict(model_config), "train_config": asdict(cfg),
+                                "init": init_info},
                       info={"data": data_info, "preset": preset}, device=device)
     if resume:
         run.resume()
@@ -382,11 +395,14 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
                    "train_sdf_l1", progress, stop_after, desc="train-vae")
 
 
-def vae_presets(name: str, steps: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:
-    """The (model, training) configs of a preset, optionally with another step count."""
+def vae_presets(name: str, steps: int | None = None, lr: float | None = None
+                ) -> tuple[VAEConfig, VAETrainConfig]:
+    """The (model, training) configs of a preset, optionally with another step count / peak lr."""
     if name not in VAE_PRESETS or name not in VAE_TRAIN_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(VAE_TRAIN_PRESETS)}")
     tc = VAE_TRAIN_PRESETS[name]
     if steps is not None:
         tc = replace(tc, steps=steps)
+    if lr is not None:
+        tc = replace(tc, lr=lr)
     return VAE_PRESETS[name], tc

@@ -120,3 +120,20 @@ def test_training_leaves_denormals_alone_afterwards(trained, pairs, tmp_path):
     model_cfg, train_cfg = vae_presets("smoke")
     train_vae(tmp_path / "v.pt", model_cfg, replace(train_cfg, steps=2), pairs, progress=False)
     assert (tiny * 1.0)[0] != 0.0 and torch.tensor([1e-40])[0].item() != 0.0
+
+
+def test_init_warm_starts_from_a_checkpoint(trained, pairs, tmp_path):
+    """--init: the fine-tune starts at the given weights (its first held-out loss is the start
+    point's, far below a fresh model's), is on record, and refuses another architecture."""
+    short = replace(TRAIN, steps=1, eval_every=1, checkpoint_every=1, lr=1e-9, warmup=1)
+    fresh = train_vae(tmp_path / "fresh.pt", MODEL, short, pairs, progress=False)
+    tuned = train_vae(tmp_path / "tuned.pt", MODEL, short, pairs, progress=False,
+                      init=trained.checkpoint)
+    start, tuned_w = _weights(trained.checkpoint), _weights(tuned.checkpoint)
+    # lr 1e-9: one step leaves the weights where --init put them
+    assert max(float((start[k].float() - tuned_w[k].float()).abs().max()) for k in start) < 1e-6
+    assert tuned.history[-1]["fine_sdf_l1"] < fresh.history[-1]["fine_sdf_l1"]
+    assert load_checkpoint(tuned.checkpoint, "vae")["init"]["steps"] == TRAIN.steps
+    other = replace(MODEL, width=MODEL.width * 2)
+    with pytest.raises(CheckpointError, match="same architecture"):
+        train_vae(tmp_path / "x.pt", other, short, pairs, progress=False, init=trained.checkpoint)

@@ -259,3 +259,26 @@ def test_local_vae_needs_anchors_and_uses_them(batch):
     np.testing.assert_allclose(sdf, ref.numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="decoder_attention"):
         build_vae("smoke", decoder_attention="sparse")
+
+
+def test_local_attention_equals_the_masked_reference():
+    """attend (gather k logits, scatter k weights) = SDPA over all M with the k-NN mask, in
+    outputs and in gradients; the CPU k-d tree neighbours = brute-force cdist + topk."""
+    from dg3dlab.models.attention import LocalCrossAttentionBlock, knn_index
+
+    torch.manual_seed(1)
+    block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6)
+    anchors = torch.rand(2, 40, 3) - 0.5
+    tokens = torch.randn(2, 40, 32, requires_grad=True)
+    q = torch.rand(2, 300, 3) - 0.5
+    x = torch.randn(2, 300, 32)
+    brute = torch.cdist(q, anchors).topk(6, dim=-1, largest=False).indices
+    assert torch.equal(knn_index(q, anchors, 6).sort(-1).values, brute.sort(-1).values)
+    outs, grads = [], []
+    for masked in (False, True):
+        block.masked_reference = masked
+        out = block(x, q, tokens, anchors)
+        (g,) = torch.autograd.grad(out.square().sum(), tokens)
+        outs.append(out.detach()); grads.append(g)
+    torch.testing.assert_close(outs[0], outs[1], atol=1e-4, rtol=1e-4)   # fp32 rounding, ×10 offsets
+    assert float((grads[0] - grads[1]).norm() / grads[1].norm()) < 1e-4  # |g| up to ~150 here

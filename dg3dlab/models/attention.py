@@ -10,6 +10,7 @@ Shapes: B batch, Nq query tokens, Nk context tokens, C width, H heads, c = C/H p
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -108,16 +109,42 @@ def knn_mask(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tenso
     return mask.scatter_(-1, idx, True)[:, None]                                # (B, 1, Q, N)
 
 
+@torch.no_grad()
+def knn_index(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
+    """(B, Q, 3), (B, N, 3) → (B, Q, k) long: each query's k nearest points, in no set order.
+
+    On a CPU a scipy cKDTree per batch item (2× faster than ``cdist`` + ``topk`` at Q = 16 384,
+    N = 256, k = 16 on 2 cores); elsewhere the brute-force torch version, which stays on the device.
+    """
+    k = min(k, points.shape[1])
+    if queries.device.type != "cpu":
+        d = torch.cdist(queries.float(), points.float())                        # (B, Q, N)
+        return d.topk(k, dim=-1, largest=False).indices                         # (B, Q, k)
+    from scipy.spatial import cKDTree
+
+    q = queries.detach().float().numpy()
+    p = points.detach().float().numpy()
+    index = np.empty(q.shape[:2] + (k,), dtype=np.int64)                        # (B, Q, k)
+    for b in range(len(q)):
+        _, found = cKDTree(p[b]).query(q[b], k=k, workers=-1)
+        index[b] = np.asarray(found).reshape(len(q[b]), k)
+    return torch.from_numpy(index)                                              # (B, Q, k)
+
+
 class LocalCrossAttentionBlock(nn.Module):
     """Each query attends only to its k nearest tokens (by the tokens' anchor positions).
 
-    x + LocalAttn(LN(x), LN(tokens)), then x + MLP(LN(x)). LocalAttn is ordinary multi-head
-    attention masked to the k nearest anchors of each query. Each head also reports where its
-    attention sits: the offset q − Σ_k w_k·a_k (anchors ride along as 3 extra value channels),
-    Fourier-encoded and projected, is added to the output — so the SDF head knows the query's
-    position relative to the tokens it reads. Computed densely over (Q, M) with a boolean mask
-    through ``scaled_dot_product_attention``: at M ≤ 512 that is faster on a CPU than gathering
-    (Q, k, C) neighbour tensors.
+    x + LocalAttn(LN(x), LN(tokens)), then x + MLP(LN(x)). LocalAttn is multi-head attention
+    restricted to the k nearest anchors of each query. Each head also reports where its
+    attention sits: the offset q − Σ_k w_k·a_k, Fourier-encoded and projected, is added to the
+    output — so the SDF head knows the query's position relative to the tokens it reads.
+
+    How it is computed (:meth:`attend`): the (Q, M) logits by one dense matmul, then only the k
+    neighbours' logits are gathered and soft-maxed, and the k weights are scattered back into a
+    (Q, M) matrix for a second dense matmul with the values. On a CPU at M ≤ 512 that beats both
+    the boolean-mask ``scaled_dot_product_attention`` (:meth:`attend_masked`, the plain reading
+    kept as the reference: it soft-maxes all M columns and checks the mask for empty rows) and
+    gathering (Q, k, C) neighbour tensors (memory-bound). Both give the same numbers (tested).
     """
 
     def __init__(self, width: int, heads: int, neighbours: int = 16, offset_frequencies: int = 6,
@@ -136,10 +163,44 @@ class LocalCrossAttentionBlock(nn.Module):
         self.out_proj = nn.Linear(width, width)
         self.norm_mlp = nn.LayerNorm(width)
         self.mlp = MLP(width, mlp_ratio)
+        self.masked_reference = False   # True: compute with attend_masked (teaching, tests)
 
     def neighbour_mask(self, query_xyz: torch.Tensor, anchors: torch.Tensor) -> torch.Tensor:
         """(B, Q, 3), (B, M, 3) → (B, 1, Q, M) bool: True at each query's k nearest anchors."""
         return knn_mask(query_xyz, anchors, self.neighbours)
+
+    def attend(self, query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
+               query_xyz: torch.Tensor, anchors: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Heads' reads (B, H, Q, c) and attention centres Σ_k w_k·a_k (B, H, Q, 3), fp32.
+
+        query (B, H, Q, c), keys/values (B, H, M, c), query_xyz (B, Q, 3), anchors (B, M, 3).
+        """
+        b, h, q_count, c = query.shape
+        near = knn_index(query_xyz, anchors, self.neighbours).to(query.device)  # (B, Q, k)
+        logits = query @ keys.transpose(-1, -2) * c ** -0.5                     # (B, H, Q, M)
+        columns = near[:, None].expand(-1, h, -1, -1)                           # (B, H, Q, k)
+        weights = logits.gather(-1, columns).float().softmax(-1)                # (B, H, Q, k)
+        sparse = torch.zeros_like(logits).scatter_(-1, columns, weights.to(logits.dtype))
+        read = sparse @ values                                                  # (B, H, Q, c)
+        near_xyz = torch.gather(anchors.float()[:, None].expand(-1, q_count, -1, -1), 2,
+                                near[..., None].expand(-1, -1, -1, 3))          # (B, Q, k, 3)
+        centre = torch.einsum("bhqk,bqkd->bhqd", weights, near_xyz)             # (B, H, Q, 3)
+        return read, centre
+
+    def attend_masked(self, query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
+                      query_xyz: torch.Tensor, anchors: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same as :meth:`attend`, read literally: SDPA over all M tokens with a k-NN mask."""
+        h = query.shape[1]
+        mask = self.neighbour_mask(query_xyz, anchors)                          # (B, 1, Q, M)
+        read = F.scaled_dot_product_attention(query, keys, values, attn_mask=mask)  # (B, H, Q, c)
+        with torch.autocast(query.device.type, enabled=False):
+            # anchors as 3 extra value channels, in fp32 (bf16 would lose ~2e-3 of position)
+            carried = anchors.float()[:, None].expand(-1, h, -1, -1)            # (B, H, M, 3)
+            centre = F.scaled_dot_product_attention(query.float(), keys.float(), carried,
+                                                    attn_mask=mask)             # (B, H, Q, 3)
+        return read, centre
 
     def forward(self, x: torch.Tensor, query_xyz: torch.Tensor, tokens: torch.Tensor,
                 anchors: torch.Tensor) -> torch.Tensor:
@@ -148,24 +209,11 @@ class LocalCrossAttentionBlock(nn.Module):
         ctx = self.norm_context(tokens)                                         # (B, M, C)
         query = self.q_proj(self.norm_q(x)).view(b, q_count, h, -1).transpose(1, 2)  # (B, H, Q, c)
         keys = self.k_proj(ctx).view(b, m, h, -1).transpose(1, 2)               # (B, H, M, c)
-        values = self.v_proj(ctx).view(b, m, h, -1)                             # (B, M, H, c)
-        mask = self.neighbour_mask(query_xyz, anchors)                          # (B, 1, Q, M)
-        if values.dtype == torch.float32:
-            carried = anchors[:, :, None].expand(-1, -1, h, -1)                 # (B, M, H, 3)
-            values = torch.cat([values, carried], dim=-1).transpose(1, 2)       # (B, H, M, c+3)
-            out = F.scaled_dot_product_attention(query, keys, values, attn_mask=mask)  # (B, H, Q, c+3)
-            read, centre = out[..., :-3], out[..., -3:]                         # (B, H, Q, c), (B, H, Q, 3)
-        else:
-            # Under bf16 autocast an anchor carried as a value would lose ~2e-3 of position
-            # (8-bit mantissa); the centre is computed again in fp32 instead.
-            read = F.scaled_dot_product_attention(query, keys, values.transpose(1, 2),
-                                                  attn_mask=mask)               # (B, H, Q, c)
-            with torch.autocast(query.device.type, enabled=False):
-                carried = anchors.float()[:, None].expand(-1, h, -1, -1)        # (B, H, M, 3)
-                centre = F.scaled_dot_product_attention(query.float(), keys.float(), carried,
-                                                        attn_mask=mask)         # (B, H, Q, 3)
+        values = self.v_proj(ctx).view(b, m, h, -1).transpose(1, 2)             # (B, H, M, c)
+        attend = self.attend_masked if self.masked_reference else self.attend
+        read, centre = attend(query, keys, values, query_xyz, anchors)          # (B, H, Q, c), (B, H, Q, 3)
         read = read.transpose(1, 2).reshape(b, q_count, width)                  # (B, Q, C)
-        offset = (query_xyz[:, None].float() - centre.float()) * self.offset_scale  # (B, H, Q, 3)
+        offset = (query_xyz[:, None].float() - centre) * self.offset_scale      # (B, H, Q, 3)
         offset = self.offset_embed(offset).transpose(1, 2).flatten(2)           # (B, Q, H·E)
         x = x + self.out_proj(read) + self.offset_proj(offset)                  # (B, Q, C)
         x = x + self.mlp(self.norm_mlp(x))                                      # (B, Q, C)
