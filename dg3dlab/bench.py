@@ -51,14 +51,22 @@ def bench_fps(quick: bool) -> BenchRow:
     return BenchRow(f"fps {n}->{m} (fpsample)", fast, "torch loop", ref, m)
 
 
-def bench_nn(quick: bool) -> BenchRow:
+def bench_nn(quick: bool) -> list[BenchRow]:
+    """Paper-scale token matching (2048 fine queries into 20 480 coarse points) as the library
+    does it, against brute force and against a cKDTree with scipy's default build."""
     from scipy.spatial import cKDTree
+
+    from .matching import nearest_neighbour_queries
 
     rng = np.random.default_rng(0)
     queries, cloud = rng.random((2048, 3)), rng.random((20480, 3))
-    fast = best_of(lambda: cKDTree(cloud).query(queries, workers=-1))
+    repeat = 5 if quick else 15
+    fast = best_of(lambda: nearest_neighbour_queries(queries, cloud), repeat)
+    default = best_of(lambda: cKDTree(cloud).query(queries, workers=-1), repeat)
     ref = best_of(lambda: torch.cdist(torch.from_numpy(queries), torch.from_numpy(cloud)).argmin(1))
-    return BenchRow("nn 2048 into 20480 (cKDTree)", fast, "torch.cdist", ref, 2048)
+    return [BenchRow("nn 2048 into 20480 (matching, tuned cKDTree)", fast, "torch.cdist", ref, 2048),
+            BenchRow("nn 2048 into 20480 (matching, tuned cKDTree)", fast, "cKDTree, default build",
+                     default, 2048)]
 
 
 def bench_mesh_sdf(quick: bool) -> list[BenchRow]:
@@ -99,7 +107,7 @@ def bench_marching_cubes(quick: bool) -> BenchRow:
 
 
 def run_bench(quick: bool = False) -> list[BenchRow]:
-    rows = [bench_fps(quick), bench_nn(quick), *bench_mesh_sdf(quick), bench_marching_cubes(quick)]
+    rows = [bench_fps(quick), *bench_nn(quick), *bench_mesh_sdf(quick), bench_marching_cubes(quick)]
     return rows
 
 
@@ -128,7 +136,7 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     say("training steps (VAE, DiT)")
     train_rows, mfu = bm.bench_training(quick, peaks)
     say("decoder throughput")
-    decode_rows, qps = bm.bench_decode(quick)
+    decode_rows, decode = bm.bench_decode(quick, peaks)
     say("refine latency")
     refine_rows, refine = bm.bench_refine(quick)
     say("scaling with M and N")
@@ -144,7 +152,7 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
         "train_mfu": mfu["best"], "train_detail": mfu["per_model"],
         "nn_match_ms": nn.seconds * 1e3, "nn_match_baseline_ms": nn.baseline_seconds * 1e3,
         "nn_match_baseline": nn.baseline,
-        "grid_decode_queries_per_s": qps,
+        "grid_decode_queries_per_s": decode["queries_per_s"], "decode_detail": decode,
         "matmul_peak_flops": peaks, "scaling": scaling,
         "peak_memory_mib": bm.peak_memory_mib(),
         "rows": [r.as_dict() for r in rows],
@@ -168,6 +176,14 @@ def format_summary(result: dict) -> str:
     for name, d in result["train_detail"].items():
         lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {d['mfu_bf16']:.3f}, "
                      f"fp32 {d['mfu_fp32']:.3f} (training uses {d.get('precision_used', 'bf16')})")
+    d = result.get("decode_detail")
+    if d:
+        lines.append(f"decoder: {d['fp32_queries_per_s'] / 1e3:.0f} k queries/s fp32, "
+                     f"{d['flops_per_query'] / 1e3:.0f} kFLOP per query → arithmetic bound "
+                     f"{d['fp32_bound_queries_per_s'] / 1e3:.0f} k queries/s at the fp32 peak "
+                     f"(decode MFU {d['decode_mfu_fp32']:.2f}); narrow band: " +
+                     ", ".join(f"{r}^3 {b['grid_points_per_s'] / 1e6:.2f} M grid points/s "
+                               f"({b['exact_fraction']:.0%} exact)" for r, b in d["narrow_band"].items()))
     if result["refine_stages_seconds"]:
         lines.append("refine stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in result["refine_stages_seconds"].items()))
     for name, d in result["scaling"].items():

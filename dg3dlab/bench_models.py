@@ -119,23 +119,67 @@ def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow]
     return rows, {"per_model": mfu, "best": best}
 
 
-def bench_decode(quick: bool) -> tuple[list[BenchRow], float]:
-    """Queries/s of the classroom decoder on a dense 64³ grid (bf16 preview path vs fp32)."""
-    from .geometry.grid import grid_points
+def _decoder_and_latent():
+    """(VAE, z, anchors): the shipped VAE with the first sample's fine surface encoded — a real
+    field, so the narrow band has a real surface to follow — or a random classroom VAE."""
+    from .autoencoding import encode_surface
+    from .data.samples import default_vae_checkpoint, list_samples
+    from .geometry.io import load_mesh, normalize_mesh
+    from .geometry.sampling import sample_surface
     from .models.vae import VAE_PRESETS, VecSetVAE
+    from .train import build_vae_from_checkpoint
 
     torch.manual_seed(0)
+    samples = list_samples()
+    if default_vae_checkpoint().exists() and samples:
+        model, _ = build_vae_from_checkpoint(default_vae_checkpoint())
+        unit, _ = normalize_mesh(load_mesh(samples[0].fine))
+        surface = sample_surface(unit, model.config.n_points, seed=0)
+        enc = encode_surface(model, surface.points, surface.normals, seed=0)
+        return model, enc.z, enc.query_points
     cfg = VAE_PRESETS["classroom"]
-    model = VecSetVAE(cfg).eval()
-    z = torch.randn(1, cfg.n_tokens, cfg.latent_channels)
-    anchors = torch.rand(1, cfg.n_tokens, 3) - 0.5
+    return (VecSetVAE(cfg).eval(), torch.randn(1, cfg.n_tokens, cfg.latent_channels),
+            torch.rand(1, cfg.n_tokens, 3) - 0.5)
+
+
+def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
+    """The classroom decoder on a dense 64³ grid: queries/s of the library's path against the
+    masked-SDPA reference and bf16, FLOPs per query and the arithmetic bound they imply
+    (fp32 matmul peak / FLOPs per query), and grid points resolved per second with the narrow
+    band (exact queries only near the surface) at 64³ and 128³."""
+    from .geometry.grid import evaluate_grid_narrow_band, grid_points
+
+    model, z, anchors = _decoder_and_latent()
+    local = model.query_cross if model.local else None
     pts = grid_points(32 if quick else 64).astype(np.float32)
+    repeat = 1 if quick else 2
     fp32, bf16 = model.sdf_function(z, anchors), model.sdf_function(z, anchors, bf16=True)
-    t32 = best_of(lambda: fp32(pts), 1 if quick else 2)
-    t16 = best_of(lambda: bf16(pts), 1 if quick else 2)
+    t32 = best_of(lambda: fp32(pts), repeat)
+    t16 = best_of(lambda: bf16(pts), repeat)
     res = round(len(pts) ** (1 / 3))
-    return ([BenchRow(f"decoder {res}^3 dense queries, bf16", t16, "fp32", t32, len(pts))],
-            len(pts) / min(t16, t32))
+    rows = [BenchRow(f"decoder {res}^3 dense queries, bf16", t16, "fp32", t32, len(pts))]
+    if local is not None:
+        local.masked_reference = True
+        try:
+            t_masked = best_of(lambda: fp32(pts), repeat)
+        finally:
+            local.masked_reference = False
+        rows.append(BenchRow(f"decoder {res}^3 dense queries, fp32 (k-NN logits gathered)", t32,
+                             "masked SDPA over all M tokens", t_masked, len(pts)))
+    chunk = pts[:4096]
+    flops_per_query = count_flops(lambda: fp32(chunk)) / len(chunk)
+    qps = len(pts) / min(t16, t32)
+    bound = peaks["fp32"] / flops_per_query
+    band = {}
+    for r in ((64,) if quick else (64, 128)):
+        t0 = time.perf_counter()
+        _, fraction = evaluate_grid_narrow_band(fp32, r, band=0.04)
+        seconds = time.perf_counter() - t0
+        band[str(r)] = {"seconds": seconds, "exact_fraction": fraction,
+                        "grid_points_per_s": r ** 3 / seconds}
+    return rows, {"queries_per_s": qps, "fp32_queries_per_s": len(pts) / t32,
+                  "flops_per_query": flops_per_query, "fp32_bound_queries_per_s": bound,
+                  "decode_mfu_fp32": len(pts) / t32 / bound, "narrow_band": band}
 
 
 def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
+from .geometry.neighbours import nearest
 from .geometry.sampling import morton_order, two_stage_downsample
 
 STRATEGIES = ("nn", "fps", "sort", "ot")
@@ -53,7 +53,7 @@ class Match:
 
 def nearest_neighbour_queries(fine_queries: np.ndarray, coarse_points: np.ndarray) -> np.ndarray:
     """(M, 3), (N, 3) → (M, 3): for each fine query point the nearest point of the coarse cloud."""
-    _, index = cKDTree(coarse_points).query(fine_queries, workers=-1)
+    _, index = nearest(coarse_points, fine_queries)
     return coarse_points[index]
 
 

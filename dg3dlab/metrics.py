@@ -9,7 +9,7 @@ Shapes live in the unit box [-0.5, 0.5]³ (DESIGN.md §7):
 - normal consistency = ½ (mean |n·n'| both ways) with n' the normal of the nearest point;
 - volumetric IoU on 100 k uniform points in the box padded by 0.05.
 
-Nearest neighbours use scipy's cKDTree (ms for 100 k points).
+Nearest neighbours use scipy's cKDTree (``dg3dlab.geometry.neighbours``; ms for 100 k points).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
+from .geometry.neighbours import nearest
 
 from .geometry.sampling import sample_surface
 from .geometry.sdf import MeshSDF
@@ -58,8 +58,8 @@ def fscore_at(d_pred_to_gt: np.ndarray, d_gt_to_pred: np.ndarray, tau: float) ->
 def point_metrics(pred_points: np.ndarray, pred_normals: np.ndarray, gt_points: np.ndarray,
                   gt_normals: np.ndarray, tau: float = 0.01) -> dict[str, float]:
     """Chamfer-L1/L2, F-score@τ (and @0.02), precision, recall, normal consistency of two oriented clouds."""
-    d_pred_to_gt, i_pred_to_gt = cKDTree(gt_points).query(pred_points, workers=-1)
-    d_gt_to_pred, i_gt_to_pred = cKDTree(pred_points).query(gt_points, workers=-1)
+    d_pred_to_gt, i_pred_to_gt = nearest(gt_points, pred_points)
+    d_gt_to_pred, i_gt_to_pred = nearest(pred_points, gt_points)
     fscore, precision, recall = fscore_at(d_pred_to_gt, d_gt_to_pred, tau)
     nc_pred = np.abs((pred_normals * gt_normals[i_pred_to_gt]).sum(1)).mean()
     nc_gt = np.abs((gt_normals * pred_normals[i_gt_to_pred]).sum(1)).mean()

@@ -35,3 +35,22 @@ def test_summary_reports_targets_met_and_missed():
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
     assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
     assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_queries_per_s"}
+
+
+def test_decoder_flops_per_query_match_the_closed_form():
+    """The arithmetic bound `dg3dlab bench` reports rests on this count: per query, the
+    Fourier-embedded position's projection, the local block (q/out/offset projections, dense
+    logits and read over all M tokens, the k-neighbour centre), its MLP and the SDF head; per
+    chunk, the tokens' key and value projections."""
+    from dg3dlab.models.vae import build_vae
+
+    model = build_vae("classroom").eval()
+    cfg = model.config
+    w, m, h, k = cfg.width, cfg.n_tokens, cfg.heads, cfg.decoder_neighbours
+    e, e_off = model.embed.out_dim, model.query_cross.offset_embed.out_dim
+    per_query = 2 * (e * w + w * w + m * w + k * 3 * h + m * w + w * w + h * e_off * w
+                     + 2 * 4 * w * w + w * w + w)
+    sdf = model.sdf_function(torch.randn(1, m, cfg.latent_channels), torch.rand(1, m, 3) - 0.5,
+                             chunk=4096)
+    pts = (torch.rand(4096, 3) - 0.5).numpy()
+    assert count_flops(lambda: sdf(pts)) == 4096 * per_query + 2 * 2 * m * w * w

@@ -120,13 +120,13 @@ def knn_index(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tens
     if queries.device.type != "cpu":
         d = torch.cdist(queries.float(), points.float())                        # (B, Q, N)
         return d.topk(k, dim=-1, largest=False).indices                         # (B, Q, k)
-    from scipy.spatial import cKDTree
+    from dg3dlab.geometry.neighbours import nearest
 
     q = queries.detach().float().numpy()
     p = points.detach().float().numpy()
     index = np.empty(q.shape[:2] + (k,), dtype=np.int64)                        # (B, Q, k)
     for b in range(len(q)):
-        _, found = cKDTree(p[b]).query(q[b], k=k, workers=-1)
+        _, found = nearest(p[b], q[b], k)
         index[b] = np.asarray(found).reshape(len(q[b]), k)
     return torch.from_numpy(index)                                              # (B, Q, k)
 
@@ -178,10 +178,14 @@ class LocalCrossAttentionBlock(nn.Module):
         """
         b, h, q_count, c = query.shape
         near = knn_index(query_xyz, anchors, self.neighbours).to(query.device)  # (B, Q, k)
-        logits = query @ keys.transpose(-1, -2) * c ** -0.5                     # (B, H, Q, M)
+        logits = (query * c ** -0.5) @ keys.transpose(-1, -2)                   # (B, H, Q, M)
         columns = near[:, None].expand(-1, h, -1, -1)                           # (B, H, Q, k)
         weights = logits.gather(-1, columns).float().softmax(-1)                # (B, H, Q, k)
-        sparse = torch.zeros_like(logits).scatter_(-1, columns, weights.to(logits.dtype))
+        if torch.is_grad_enabled():
+            sparse = torch.zeros_like(logits)                                   # (B, H, Q, M)
+        else:   # reuse the logits' memory: a fresh (H, Q, M) buffer costs page faults
+            sparse = logits.zero_()                                             # (B, H, Q, M)
+        sparse = sparse.scatter_(-1, columns, weights.to(logits.dtype))         # (B, H, Q, M)
         read = sparse @ values                                                  # (B, H, Q, c)
         near_xyz = torch.gather(anchors.float()[:, None].expand(-1, q_count, -1, -1), 2,
                                 near[..., None].expand(-1, -1, -1, 3))          # (B, Q, k, 3)

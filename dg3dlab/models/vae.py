@@ -35,7 +35,7 @@ from dg3dlab.models.attention import (CrossAttentionBlock, LocalCrossAttentionBl
 from dg3dlab.models.embedding import FourierEmbedding
 
 LOGVAR_RANGE = (-30.0, 20.0)
-DEFAULT_QUERY_CHUNK = 8192   # measured fastest on CPU (65,536 is ~1.5× slower: cache misses)
+DEFAULT_QUERY_CHUNK = 4096   # measured fastest on 2 CPU cores (8192: ~1.3× slower, 65,536: cache misses)
 
 
 @dataclass(frozen=True)
@@ -243,10 +243,12 @@ class VecSetVAE(nn.Module):
         Decodes once; each call queries in chunks of ``chunk`` points under ``no_grad``, on
         the model's device and dtype. Pass it to ``dg3dlab.geometry.grid.sdf_to_mesh``.
 
-        Cost: every query point does a (1 × M) cross-attention plus the block's MLP, about
-        ≈ 11·W² + 2·M·W multiply-adds — compute-bound, so a 64³ grid (262,144 points) takes
-        ~0.8 s for the classroom model on 2 CPU threads in fp32. Chunks of a few thousand
-        points keep the (chunk, 4W) MLP activations in cache and are faster than large ones.
+        Cost: every query point runs one cross-attention block and the head, ≈ 13·W² + 2·M·W
+        multiply-adds (275 k for the classroom local decoder: 549 kFLOP, counted in
+        ``tests/test_bench.py``) — compute-bound: ~65 k queries/s in fp32 on 2 cores of a
+        2 GHz AVX-512 Xeon, so a dense 64³ grid (262,144 points) takes ~4 s and the narrow
+        band about half (``dg3dlab bench``). Chunks of a few thousand points keep the
+        (chunk, 4W) MLP activations in cache and are faster than large ones.
         ``bf16=True`` runs the queries under bfloat16 autocast (~2.4× faster on CPUs with
         AMX/AVX-512-BF16; SDF errors ≤ 3e-3 on a fitted sphere): fine for previews.
         """

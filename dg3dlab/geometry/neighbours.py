@@ -1,0 +1,24 @@
+"""Nearest-neighbour search: one k-d tree recipe for the whole library.
+
+scipy's cKDTree, built with the sliding-midpoint rule (``balanced_tree=False``), uncompacted
+nodes and 64 points per leaf: on 2 cores this builds a 20 480-point tree in ~4 ms instead of
+~9 ms with the defaults, and queries as fast — the build is most of the cost of one
+paper-scale token matching (2048 queries into 20 480 points: ~7 ms vs ~12 ms, ``dg3dlab bench``).
+Results are exact either way; only the tree's shape changes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def kdtree(points: np.ndarray) -> cKDTree:
+    """A cKDTree over (N, 3) points, built for speed (see the module docstring)."""
+    return cKDTree(points, leafsize=64, balanced_tree=False, compact_nodes=False)
+
+
+def nearest(points: np.ndarray, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Distances and indices of the k nearest ``points`` to each query: (Q,) each for k = 1,
+    else (Q, k). All cores (``workers=-1``)."""
+    return kdtree(points).query(queries, k=k, workers=-1)
