@@ -282,3 +282,10 @@ def test_local_attention_equals_the_masked_reference():
         outs.append(out.detach()); grads.append(g)
     torch.testing.assert_close(outs[0], outs[1], atol=1e-4, rtol=1e-4)   # fp32 rounding, ×10 offsets
     assert float((grads[0] - grads[1]).norm() / grads[1].norm()) < 1e-4  # |g| up to ~150 here
+    # decoding one shape without gradients reads only the tokens some query needs
+    with torch.no_grad():
+        block.masked_reference = False
+        sparse_path = block(x[:1], q[:1], tokens[:1], anchors[:1])
+        block.masked_reference = True
+        torch.testing.assert_close(sparse_path, block(x[:1], q[:1], tokens[:1], anchors[:1]),
+                                   atol=1e-4, rtol=1e-4)

@@ -14,7 +14,11 @@ from scipy.spatial import cKDTree
 
 
 def kdtree(points: np.ndarray) -> cKDTree:
-    """A cKDTree over (N, 3) points, built for speed (see the module docstring)."""
+    """A cKDTree over (N, 3) points, built for speed (see the module docstring). A small set
+    (≤ 4096 points, e.g. a shape's 256 token anchors) keeps scipy's balanced build: there the
+    many queries, not the build, are the cost, and the balanced tree answers them ~10 % faster."""
+    if len(points) <= 4096:
+        return cKDTree(points)
     return cKDTree(points, leafsize=64, balanced_tree=False, compact_nodes=False)
 
 

@@ -170,14 +170,22 @@ class LocalCrossAttentionBlock(nn.Module):
         return knn_mask(query_xyz, anchors, self.neighbours)
 
     def attend(self, query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
-               query_xyz: torch.Tensor, anchors: torch.Tensor
-               ) -> tuple[torch.Tensor, torch.Tensor]:
+               query_xyz: torch.Tensor, anchors: torch.Tensor,
+               near: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Heads' reads (B, H, Q, c) and attention centres Σ_k w_k·a_k (B, H, Q, 3), fp32.
 
-        query (B, H, Q, c), keys/values (B, H, M, c), query_xyz (B, Q, 3), anchors (B, M, 3).
+        query (B, H, Q, c), keys/values (B, H, M, c), query_xyz (B, Q, 3), anchors (B, M, 3);
+        ``near`` (B, Q, k), each query's k nearest anchors, is found here when not given.
         """
         b, h, q_count, c = query.shape
-        near = knn_index(query_xyz, anchors, self.neighbours).to(query.device)  # (B, Q, k)
+        if near is None:
+            near = knn_index(query_xyz, anchors, self.neighbours)               # (B, Q, k)
+        near = near.to(query.device)
+        if b == 1 and not torch.is_grad_enabled():
+            # Decoding a grid: a chunk of nearby queries reads only some of the M tokens
+            # (~100 of 256 for a 64³ slab); the dense matmuls need only those columns.
+            used, near = torch.unique(near, return_inverse=True)                # (U,), (1, Q, k)
+            keys, values, anchors = keys[:, :, used], values[:, :, used], anchors[:, used]
         logits = (query * c ** -0.5) @ keys.transpose(-1, -2)                   # (B, H, Q, M)
         columns = near[:, None].expand(-1, h, -1, -1)                           # (B, H, Q, k)
         weights = logits.gather(-1, columns).float().softmax(-1)                # (B, H, Q, k)
@@ -207,15 +215,19 @@ class LocalCrossAttentionBlock(nn.Module):
         return read, centre
 
     def forward(self, x: torch.Tensor, query_xyz: torch.Tensor, tokens: torch.Tensor,
-                anchors: torch.Tensor) -> torch.Tensor:
+                anchors: torch.Tensor, near: torch.Tensor | None = None) -> torch.Tensor:
+        """x (B, Q, C) at positions query_xyz (B, Q, 3); tokens (B, M, C) at anchors (B, M, 3);
+        optional precomputed neighbours ``near`` (B, Q, k) (see :meth:`attend`)."""
         b, q_count, width = x.shape                                             # (B, Q, C)
         h, m = self.heads, tokens.shape[1]
         ctx = self.norm_context(tokens)                                         # (B, M, C)
         query = self.q_proj(self.norm_q(x)).view(b, q_count, h, -1).transpose(1, 2)  # (B, H, Q, c)
         keys = self.k_proj(ctx).view(b, m, h, -1).transpose(1, 2)               # (B, H, M, c)
         values = self.v_proj(ctx).view(b, m, h, -1).transpose(1, 2)             # (B, H, M, c)
-        attend = self.attend_masked if self.masked_reference else self.attend
-        read, centre = attend(query, keys, values, query_xyz, anchors)          # (B, H, Q, c), (B, H, Q, 3)
+        if self.masked_reference:
+            read, centre = self.attend_masked(query, keys, values, query_xyz, anchors)
+        else:
+            read, centre = self.attend(query, keys, values, query_xyz, anchors, near)  # (B, H, Q, c), (B, H, Q, 3)
         read = read.transpose(1, 2).reshape(b, q_count, width)                  # (B, Q, C)
         offset = (query_xyz[:, None].float() - centre) * self.offset_scale      # (B, H, Q, 3)
         offset = self.offset_embed(offset).transpose(1, 2).flatten(2)           # (B, Q, H·E)

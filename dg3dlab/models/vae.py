@@ -31,7 +31,7 @@ from torch import nn
 from dg3dlab.distributed import randn_local, spawn_local
 from dg3dlab.geometry.sampling import two_stage_downsample
 from dg3dlab.models.attention import (CrossAttentionBlock, LocalCrossAttentionBlock,
-                                      SelfAttentionBlock, knn_mask)
+                                      SelfAttentionBlock, knn_index, knn_mask)
 from dg3dlab.models.embedding import FourierEmbedding
 
 LOGVAR_RANGE = (-30.0, 20.0)
@@ -199,17 +199,19 @@ class VecSetVAE(nn.Module):
 
     # --- 4. query --------------------------------------------------------------------------
     def query(self, tokens: torch.Tensor, query_xyz: torch.Tensor,
-              anchors: torch.Tensor | None = None) -> torch.Tensor:
+              anchors: torch.Tensor | None = None, near: torch.Tensor | None = None
+              ) -> torch.Tensor:
         """Decoded tokens (B, M, W) and positions (B, Q, 3) → SDF (B, Q).
 
         ``anchors`` (B, M, 3), the tokens' query points X0, are needed by a local decoder
-        (``decoder_attention="local"``) and ignored by a global one.
+        (``decoder_attention="local"``) and ignored by a global one; ``near`` (B, Q, k), the
+        queries' nearest anchors, may be passed when already known.
         """
         q = self.query_proj(self.embed(query_xyz))                              # (B, Q, W)
         if self.local:
             if anchors is None:
                 raise ValueError("this VAE decodes locally: pass the tokens' anchors (query_points)")
-            q = self.query_cross(q, query_xyz, tokens, anchors)                 # (B, Q, W)
+            q = self.query_cross(q, query_xyz, tokens, anchors, near)           # (B, Q, W)
         else:
             q = self.query_cross(q, tokens)                                     # (B, Q, W)
         return self.sdf_head(q).squeeze(-1)                                     # (B, Q)
@@ -265,11 +267,15 @@ class VecSetVAE(nn.Module):
         def sdf(xyz: np.ndarray) -> np.ndarray:
             pts = torch.as_tensor(np.asarray(xyz, dtype=np.float32).reshape(-1, 3))
             pts = pts.to(param.device, param.dtype)                             # (P, 3)
+            near = None
+            if self.local and len(pts):   # one k-d tree query for all points (~20 % faster)
+                near = knn_index(pts[None], anchors, self.config.decoder_neighbours)  # (1, P, k)
             out = []
             with torch.no_grad(), torch.autocast(param.device.type, dtype=torch.bfloat16,
                                                  enabled=bf16):
                 for s in range(0, len(pts), chunk):
-                    out.append(self.query(tokens, pts[None, s:s + chunk], anchors)[0])  # (chunk,)
+                    part = None if near is None else near[:, s:s + chunk]
+                    out.append(self.query(tokens, pts[None, s:s + chunk], anchors, part)[0])  # (chunk,)
             if not out:
                 return np.zeros(0, dtype=np.float32)
             return torch.cat(out).float().cpu().numpy()                         # (P,)
