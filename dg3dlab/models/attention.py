@@ -141,10 +141,12 @@ class LocalCrossAttentionBlock(nn.Module):
 
     How it is computed (:meth:`attend`): the (Q, M) logits by one dense matmul, then only the k
     neighbours' logits are gathered and soft-maxed, and the k weights are scattered back into a
-    (Q, M) matrix for a second dense matmul with the values. On a CPU at M ≤ 512 that beats both
-    the boolean-mask ``scaled_dot_product_attention`` (:meth:`attend_masked`, the plain reading
-    kept as the reference: it soft-maxes all M columns and checks the mask for empty rows) and
-    gathering (Q, k, C) neighbour tensors (memory-bound). Both give the same numbers (tested).
+    (Q, M) matrix for a second dense matmul with the values; when decoding one shape, M shrinks
+    to the tokens some query of the chunk reads. On a CPU at M ≤ 512 that beats both the
+    boolean-mask ``scaled_dot_product_attention`` (:meth:`attend_masked`, the plain reading kept
+    as the reference: it soft-maxes all M columns and checks the mask for empty rows; 2.2× slower
+    on a 64³ grid) and gathering (Q, k, C) neighbour tensors (memory-bound). Both give the same
+    numbers (tested).
     """
 
     def __init__(self, width: int, heads: int, neighbours: int = 16, offset_frequencies: int = 6,
