@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import subprocess
 from pathlib import Path
 
 
+@functools.lru_cache(maxsize=None)
 def git_commit() -> str:
-    """Short hash of the checkout this package runs from, or 'unknown' outside git."""
+    """Short hash of the checkout this package runs from, or 'unknown' outside git.
+
+    Read once per process (the CLI reads it when a command starts): a training run that lasts an
+    hour records the code it started with, not whatever HEAD points to when it ends."""
     try:
         return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                               text=True, check=True, cwd=Path(__file__).parent).stdout.strip()

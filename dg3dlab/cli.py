@@ -578,6 +578,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in manifests
+    if args.command in ("train-vae", "train-flow", "ablate", "pairs"):
+        from ._provenance import git_commit
+        git_commit()   # the commit a long run started from (cached for its manifest)
     try:
         return args.func(args)
     except (Dg3dError, EmptySurfaceError) as exc:

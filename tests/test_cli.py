@@ -94,3 +94,16 @@ def test_system_deps_script_is_a_no_op_when_nothing_is_missing():
     script = Path(__file__).resolve().parents[1] / "scripts" / "system_deps.sh"
     r = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+
+
+def test_manifest_commit_is_read_when_a_command_starts(monkeypatch):
+    """A run that outlives a commit records the commit it started from (cached at start)."""
+    from dg3dlab import _provenance
+
+    _provenance.git_commit.cache_clear()
+    calls = []
+    monkeypatch.setattr(_provenance.subprocess, "run",
+                        lambda *a, **k: calls.append(1) or type("R", (), {"stdout": f"c{len(calls)}\n"})())
+    first = _provenance.git_commit()
+    assert first == "c1" and _provenance.git_commit() == "c1" and len(calls) == 1
+    _provenance.git_commit.cache_clear()
