@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Rebuild the shipped classroom checkpoints exactly as they were made (about 90 min on 2 CPU cores):
-#   pairs → VAE → held-out VAE metrics → refiner (variant full) → held-out refiner metrics.
+# Rebuild the shipped classroom checkpoints as they were made (about 3 h on 2 CPU cores without native bf16):
+#   pairs → VAE (8000 steps, then fine-tuned 3000 with --init) → held-out VAE metrics → refiner (variant
+#   full) → held-out refiner metrics. (The first VAE run saw 359 of the pairs because of a since-fixed bug;
+#   rerun here it sees all 714, so its numbers will differ slightly.)
 # Each step is a dg3dlab command; each writes a manifest next to its checkpoint.
 set -euo pipefail
 DG=${DG:-.venv/bin/dg3dlab}
@@ -9,9 +11,11 @@ CK=data_samples/checkpoints
 RUN=${RUN:-runs/vae-classroom}
 
 $DG pairs --n 800 --seed 0 --out "$PAIRS" --workers 2
-$DG train-vae --preset classroom --out "$RUN/vae_classroom.pt" --data "$PAIRS"
+$DG train-vae --preset classroom --steps 8000 --out "$RUN/first/vae_classroom.pt" --data "$PAIRS"
+$DG train-vae --preset classroom --init "$RUN/first/vae_classroom.pt" --lr 3e-4 --steps 3000 \
+    --out "$RUN/vae_classroom.pt" --data "$PAIRS"
 cp "$RUN/vae_classroom.pt" "$RUN/vae_classroom.manifest.json" "$RUN/vae_classroom.history.json" "$CK/"
-$DG eval-vae --ckpt "$CK/vae_classroom.pt" --data "$PAIRS" --record
+$DG eval-vae --ckpt "$CK/vae_classroom.pt" --data "$PAIRS" --narrow-band 0.04 --record
 $DG train-flow --preset classroom --variant full --out runs/refiner-classroom/refiner_classroom.pt --data "$PAIRS"
 cp runs/refiner-classroom/refiner_classroom.{pt,manifest.json,history.json} "$CK/"
 $DG eval-flow --ckpt "$CK/refiner_classroom.pt" --data "$PAIRS" --record
