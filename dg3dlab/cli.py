@@ -20,6 +20,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:   # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
 def cmd_pairs(args) -> int:
     from dataclasses import replace
 
@@ -470,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true", help="continue from the saved state")
     s.add_argument("--init", default=None, metavar="CKPT",
                    help="warm-start from this VAE checkpoint's weights (fine-tuning; same architecture)")
-    s.add_argument("--lr", type=float, default=None, help="override the preset's peak learning rate")
+    s.add_argument("--lr", type=_positive_float, default=None, help="override the preset's peak learning rate")
     s.add_argument("--data", default=None, help="pair folder (default: made under runs/)")
     s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
     s.add_argument("--workers", type=_positive_int, default=2, help="processes for pair generation")

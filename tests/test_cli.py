@@ -107,3 +107,11 @@ def test_manifest_commit_is_read_when_a_command_starts(monkeypatch):
     first = _provenance.git_commit()
     assert first == "c1" and _provenance.git_commit() == "c1" and len(calls) == 1
     _provenance.git_commit.cache_clear()
+
+
+def test_train_vae_refuses_a_non_positive_learning_rate(capsys):
+    for bad in ("0", "-1e-3", "nan"):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["train-vae", "--preset", "smoke", "--out", "x.pt", f"--lr={bad}"])
+        assert exit_info.value.code == 2
+        assert "must be a positive number" in capsys.readouterr().err
