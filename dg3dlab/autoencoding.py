@@ -44,8 +44,8 @@ def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64,
     """Latent (1, M, C) → marching-cubes mesh of its SDF on a ``resolution``³ grid.
 
     ``anchors`` (1, M, 3), the tokens' query points, are required by a local decoder.
-    ``narrow_band`` (e.g. 0.04, below the training truncation 0.05) queries the decoder exactly
-    only near the surface (:func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`).
+    ``narrow_band`` (e.g. ``DEFAULT_NARROW_BAND`` = 0.03) queries the decoder exactly only near
+    the surface (:func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`).
     """
     return sdf_to_mesh(model.sdf_function(z, anchors), resolution, narrow_band=narrow_band)
 

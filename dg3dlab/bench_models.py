@@ -173,7 +173,7 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     band = {}
     for r in ((64,) if quick else (64, 128)):
         t0 = time.perf_counter()
-        _, fraction = evaluate_grid_narrow_band(fp32, r, band=0.04)
+        _, fraction = evaluate_grid_narrow_band(fp32, r)
         seconds = time.perf_counter() - t0
         band[str(r)] = {"seconds": seconds, "exact_fraction": fraction,
                         "grid_points_per_s": r ** 3 / seconds}

@@ -495,7 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
     s.add_argument("--narrow-band", type=float, default=None,
-                   help="decode exactly only within this distance of the surface (e.g. 0.04; faster)")
+                   help="decode exactly only near the surface: within this band and along every crossing "
+                        "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
 

@@ -87,8 +87,8 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
                  progress: bool = True, narrow_band: float | None = None) -> VAEEvalReport:
     """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
 
-    ``narrow_band`` (e.g. 0.04) decodes with exact queries near the surface only (several times
-    faster; the same metrics to 4 digits on the 86 classroom held-out shapes); None: dense.
+    ``narrow_band`` (e.g. 0.03) decodes with exact queries near the surface only (several times
+    faster; :func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`); None: dense.
     """
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))

@@ -22,7 +22,7 @@ from .autoencoding import decode_mesh, encode_surface
 from .data.pairs import PairDataset, front_image
 from .errors import ImageError
 from .flow import Trajectory
-from .geometry.grid import EmptySurfaceError
+from .geometry.grid import DEFAULT_NARROW_BAND, EmptySurfaceError
 from .geometry.io import normalize_mesh
 from .geometry.sampling import sample_surface
 from .geometry.sdf import MeshSDF
@@ -45,7 +45,7 @@ class RefineSettings:
     resolution: int = 64
     n_points: int = 20_000
     seed: int = 0
-    narrow_band: float | None = 0.04   # exact decoder queries only near the surface (None: all)
+    narrow_band: float | None = DEFAULT_NARROW_BAND   # exact decoder queries near the surface only (None: all)
 
 
 @dataclass
@@ -160,7 +160,7 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
     Each coarse shape goes through exactly the user's path (:func:`refine_latent` on its stored
     surface samples, with the pair's prompt image): FPS query points on the coarse cloud, no
     knowledge of the fine shape. Decoding uses ``settings.narrow_band`` (exact queries near the
-    surface only: 5.8× faster, and the same Chamfer/F/IoU to 4 digits on a measured sample); the
+    surface only: ~5× faster than dense, and the dense grid's mesh on the measured shapes); the
     ``vae_coarse`` row is thus a cross-check against ``evaluate_vae``'s dense VAE(coarse).
     """
     dataset = PairDataset(data_root, split)

@@ -29,23 +29,63 @@ def test_empty_field_raises():
         marching_cubes(np.ones((8, 8, 8)))
 
 
-def test_narrow_band_grid_is_exact_near_the_surface_and_keeps_every_sign():
-    """A truncated SDF (as the VAE learns) of a sphere plus a thin plate: the narrow-band grid
-    equals the dense one wherever |sdf| < 0.02 and has the same sign everywhere."""
-    from dg3dlab.geometry.grid import evaluate_grid, evaluate_grid_narrow_band
-
-    calls = []
-
+def _sphere_and_plate(calls):
     def sdf(p):
         calls.append(len(p))
         sphere = np.linalg.norm(p - [0.15, 0, 0], axis=1) - 0.25
         plate = np.maximum(np.abs(p[:, 1] + 0.3) - 0.008, np.abs(p[:, [0, 2]]).max(1) - 0.3)
         return np.clip(np.minimum(sphere, plate), -0.05, 0.05)
+    return sdf
 
-    dense = evaluate_grid(sdf, 64)
+
+@pytest.mark.parametrize("resolution, band", [(64, None), (64, 0.02), (128, None), (48, None)])
+def test_narrow_band_grid_is_exact_near_the_surface_and_keeps_every_sign(resolution, band):
+    """A truncated SDF (as the VAE learns) of a sphere plus a thin plate (1 fine cell thick at
+    64³): the narrow-band grid equals the dense one at every corner of every cell marching
+    cubes meshes, has the same sign everywhere, so the same mesh — for a
+    fraction of the queries. 64³: the coarse grid is nested (stride 3 divides 63); 48³ and 128³:
+    it is not. A narrower band is cheaper but finds less: at 64³ 0.02 still finds the plate; at
+    48³ the coarse spacing (0.069) is so wide that 0.02 misses it entirely (676 signs differ)."""
+    from dg3dlab.geometry.grid import _crossing_corners, evaluate_grid, evaluate_grid_narrow_band
+
+    calls = []
+    sdf = _sphere_and_plate(calls)
+    dense = evaluate_grid(sdf, resolution)
     calls.clear()
-    band, fraction = evaluate_grid_narrow_band(sdf, 64, band=0.04)
-    assert sum(calls) < 0.6 * 64 ** 3 and fraction < 0.6
-    near = np.abs(dense) < 0.02
-    np.testing.assert_allclose(band[near], dense[near], atol=1e-6)
-    assert np.array_equal(band > 0, dense > 0)
+    sparse, fraction = evaluate_grid_narrow_band(
+        sdf, resolution, **({} if band is None else {"band": band}))
+    assert sum(calls) == pytest.approx(fraction * resolution ** 3)
+    assert fraction < 0.3
+    near = _crossing_corners(dense, 0.0)
+    assert near.sum() > 1000
+    np.testing.assert_allclose(sparse[near], dense[near], atol=1e-6)
+    assert np.array_equal(sparse > 0, dense > 0)
+    a, b = marching_cubes(dense), marching_cubes(sparse)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    np.testing.assert_allclose(a.vertices, b.vertices, atol=1e-6)
+
+
+def test_narrow_band_misses_a_plate_thinner_than_a_too_coarse_grid():
+    """The documented limit: at 48³ (coarse spacing 0.069) a 0.016-thick plate whose
+    interpolated field never comes within band 0.02 of zero is not found."""
+    from dg3dlab.geometry.grid import evaluate_grid, evaluate_grid_narrow_band
+
+    sdf = _sphere_and_plate([])
+    dense = evaluate_grid(sdf, 48)
+    sparse, _ = evaluate_grid_narrow_band(sdf, 48, band=0.02)
+    assert ((sparse > 0) != (dense > 0)).sum() > 500
+
+
+def test_crossing_corners_are_the_cells_marching_cubes_reads():
+    """Against a brute-force loop over the cells of a small random field."""
+    from dg3dlab.geometry.grid import _crossing_corners
+
+    v = np.random.default_rng(0).normal(size=(5, 6, 7))
+    want = np.zeros(v.shape, bool)
+    for i in range(4):
+        for j in range(5):
+            for k in range(6):
+                cube = v[i:i + 2, j:j + 2, k:k + 2]
+                if (cube < 0.1).any() and (cube >= 0.1).any():
+                    want[i:i + 2, j:j + 2, k:k + 2] = True
+    assert np.array_equal(_crossing_corners(v, 0.1), want)

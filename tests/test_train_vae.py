@@ -105,7 +105,7 @@ def test_reconstruct_and_token_subset(trained, pairs):
     assert torch.equal(enc.z, again.z)                          # deterministic given the seed
     try:   # the narrow-band decode equals the dense one where the dense field is near zero
         dense = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1)
-        band = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1, narrow_band=0.04)
+        band = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1, narrow_band=0.03)
         assert abs(len(band.faces) - len(dense.faces)) <= 0.2 * len(dense.faces)
     except EmptySurfaceError:
         pass   # a 12-step smoke VAE may not produce a surface at all

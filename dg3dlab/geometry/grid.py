@@ -45,36 +45,83 @@ def evaluate_grid(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
     return out.reshape(resolution, resolution, resolution)
 
 
+DEFAULT_NARROW_BAND = 0.03   # the seed band of evaluate_grid_narrow_band (unit-box units)
+
+
+def _crossing_corners(values: np.ndarray, level: float) -> np.ndarray:
+    """(R, R, R) bool: the corners of every grid cell whose 8 corner values straddle ``level``
+    — exactly the values marching cubes reads."""
+    inside = values < level
+    r0, r1, r2 = (n - 1 for n in values.shape)
+    first = inside[:r0, :r1, :r2]
+    crossing = np.zeros((r0, r1, r2), bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                crossing |= inside[a:r0 + a, b:r1 + b, c:r2 + c] != first
+    corners = np.zeros(values.shape, bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                corners[a:r0 + a, b:r1 + b, c:r2 + c] |= crossing
+    return corners
+
+
 def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
-                              bound: float = DEFAULT_BOUND, band: float = 0.04,
-                              coarse: int | None = None) -> tuple[np.ndarray, float]:
+                              bound: float = DEFAULT_BOUND, band: float = DEFAULT_NARROW_BAND,
+                              stride: int = 3, level: float = 0.0) -> tuple[np.ndarray, float]:
     """Like :func:`evaluate_grid`, but exact only near the surface; returns (values, fraction
-    of the grid evaluated exactly).
+    of the grid's size evaluated exactly, the coarse pass included).
 
-    A coarse grid (``coarse`` points per axis, default R/2) is evaluated first; the fine points in
-    coarse cells with some |value| < ``band`` (dilated by one cell) are evaluated exactly, the rest
-    take the trilinear interpolation of the coarse grid — far from the surface only the sign matters
-    to marching cubes. Safe when every surface point has a coarse sample within ``band``: i.e.
-    band ≥ √3/2 · the coarse spacing (0.031 for 32 points over 1.1) and the field is a (truncated)
-    distance no flatter than that. A learned SDF truncated at 0.05 qualifies with band 0.04.
+    1. A coarse grid with one point every ``stride`` fine spacings is evaluated exactly (its
+       points *are* fine grid points when ``stride`` divides R − 1, e.g. R = 64, stride 3); the
+       other fine points take its trilinear interpolation — far from the surface only the sign
+       matters to marching cubes.
+    2. Exact wherever the interpolation is within ``band`` of ``level``.
+    3. Surface tracking: every cell whose corner values straddle ``level`` gets all 8 corners
+       evaluated exactly; new values can move the crossing, so this repeats until no crossing
+       cell has an inexact corner (each round only adds points: it stops).
+
+    Marching cubes reads values only at corners of crossing cells, so the mesh is the dense
+    grid's mesh unless the interpolated sign is wrong somewhere the tracking never reaches: a
+    surface component thinner than the coarse spacing (3 fine cells) whose interpolation stays
+    farther than ``band`` from ``level`` (tests: a 0.016-thick plate is found at 64³ with band
+    0.02, at 48³ only with 0.03). ``python scripts/check_narrow_band.py --data PAIRS --every 6``
+    on 30 learned classroom SDFs (15 held-out pairs, fine + coarse, 64³): band 0.03, no sign
+    differs from the dense grid and the crossing values are equal, with 18 % of the grid queried
+    (8–30 %), 4.8× faster than dense; band 0.02: one grid point's sign differs (a one-voxel
+    speck), 15 % queried, 5.9×. (The dilated-band method before it queried ~45 %.)
     """
-    from scipy.ndimage import binary_dilation, map_coordinates
+    from scipy.ndimage import map_coordinates
 
-    rc = coarse or max(8, resolution // 2)
+    r = resolution
+    axis = np.linspace(-bound, bound, r, dtype=np.float32)
+    nested = stride > 1 and (r - 1) % stride == 0
+    rc = (r - 1) // stride + 1 if nested else max(2, -(-(r - 1) // stride) + 1)
     coarse_values = evaluate_grid(fn, rc, bound)
-    near = binary_dilation(np.abs(coarse_values) < band, iterations=1)
-    axis = np.linspace(-bound, bound, resolution, dtype=np.float32)
     pos = (axis + bound) / (2 * bound) * (rc - 1)                         # fine axis in coarse units
-    cell = np.clip(np.rint(pos).astype(int), 0, rc - 1)
-    mask = near[np.ix_(cell, cell, cell)]                                 # (R, R, R)
     i, j, k = np.meshgrid(pos, pos, pos, indexing="ij")
     values = map_coordinates(coarse_values, [i.ravel(), j.ravel(), k.ravel()], order=1,
-                             mode="nearest").astype(np.float32).reshape(mask.shape)
-    idx = np.nonzero(mask)
-    if len(idx[0]):
+                             mode="nearest").astype(np.float32).reshape(r, r, r)
+    exact = np.zeros((r, r, r), bool)
+    n_exact = 0 if nested else rc ** 3
+    if nested:
+        values[::stride, ::stride, ::stride] = coarse_values
+        exact[::stride, ::stride, ::stride] = True
+        n_exact = rc ** 3
+    wanted = np.abs(values - level) < band
+    while True:
+        wanted |= _crossing_corners(values, level)
+        wanted &= ~exact
+        idx = np.nonzero(wanted)
+        if not len(idx[0]):
+            break
         pts = np.stack([axis[idx[0]], axis[idx[1]], axis[idx[2]]], axis=1)
         values[idx] = np.asarray(fn(pts), dtype=np.float32).reshape(-1)
-    return values, float(mask.mean()) + (rc / resolution) ** 3
+        exact[idx] = True
+        n_exact += len(idx[0])
+        wanted = np.zeros_like(exact)
+    return values, n_exact / r ** 3
 
 
 class EmptySurfaceError(ValueError):
@@ -110,11 +157,12 @@ def sdf_to_mesh(sdf: Callable[[np.ndarray], np.ndarray], resolution: int = 64,
                 narrow_band: float | None = None) -> trimesh.Trimesh:
     """Evaluate an SDF on a grid and mesh its zero level set.
 
-    ``narrow_band`` (e.g. 0.04): evaluate exactly only near the surface
-    (:func:`evaluate_grid_narrow_band`) — 3–5× fewer queries for a learned decoder.
+    ``narrow_band`` (e.g. ``DEFAULT_NARROW_BAND``): evaluate exactly only near the surface
+    (:func:`evaluate_grid_narrow_band`) — ~5× fewer queries for a learned decoder at 64³.
     """
     if narrow_band:
-        values, _ = evaluate_grid_narrow_band(sdf, resolution, bound, band=narrow_band)
+        values, _ = evaluate_grid_narrow_band(sdf, resolution, bound, band=narrow_band,
+                                              level=level)
     else:
         values = evaluate_grid(sdf, resolution, bound, progress=progress)
     return marching_cubes(values, level, bound)
