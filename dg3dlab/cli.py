@@ -134,6 +134,9 @@ def cmd_train_vae(args) -> int:
     from . import distributed
 
     model_cfg, train_cfg = vae_presets(args.preset, args.steps, args.lr)
+    if args.init is not None:   # an unusable start checkpoint fails before any pair is made
+        from .checkpoint import load_checkpoint
+        load_checkpoint(args.init, "vae")
     rank, world = distributed.setup(args.device)   # (0, 1) unless launched by torchrun
     with distributed.main_process_first():
         root = _pairs_for(train_cfg.data_preset, train_cfg.n_pairs, train_cfg.data_seed, args.data,

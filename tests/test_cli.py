@@ -115,3 +115,22 @@ def test_train_vae_refuses_a_non_positive_learning_rate(capsys):
             main(["train-vae", "--preset", "smoke", "--out", "x.pt", f"--lr={bad}"])
         assert exit_info.value.code == 2
         assert "must be a positive number" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("start", ["missing", "garbage", "a refiner"])
+def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
+    """--init that is absent, not a checkpoint, or a checkpoint of another kind: exit 2 with one
+    line, before any pair is generated or anything written."""
+    from dg3dlab.data.samples import default_refiner_checkpoint
+
+    path = {"missing": tmp_path / "none.pt", "garbage": tmp_path / "garbage.pt",
+            "a refiner": default_refiner_checkpoint()}[start]
+    if start == "garbage":
+        path.write_bytes(b"\x00not a checkpoint" * 10)
+    out = tmp_path / "out" / "vae.pt"
+    code = main(["train-vae", "--preset", "smoke", "--init", str(path), "--out", str(out),
+                 "--data", str(tmp_path / "pairs"), "--quiet"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    assert len(lines) == 1 and lines[0].startswith("dg3dlab: error: ") and str(path) in lines[0]
+    assert not (tmp_path / "pairs").exists() and not out.parent.exists()
