@@ -13,6 +13,7 @@ from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.evaluate import KEYS, metric_row
 from dg3dlab.geometry.sdf import MeshSDF
+from dg3dlab.refine import RefineSettings
 
 CFG = ABLATION_PRESETS["smoke"]
 
@@ -64,7 +65,8 @@ def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
     assert coarse["metrics"]["per_shape"][0] == pytest.approx(direct)
     enc = encode_surface(vae, pair.coarse_points, pair.coarse_normals, seed=pair.index)
     with torch.no_grad():
-        mesh = decode_mesh(vae, enc.z, CFG.resolution, enc.query_points, 0.04)
+        mesh = decode_mesh(vae, enc.z, CFG.resolution, enc.query_points,
+                           RefineSettings().narrow_band)   # decoded as the ablation decodes
     untrained = json.loads((smoke_suite / "runs" / "no-train-s1" / "result.json").read_text())
     # The flow scales the latent by latent_scale and back (z·s/s is z only to the last bit), so a
     # marching-cubes vertex can move: 2.3e-4 in normal consistency on one machine; a wrong path
