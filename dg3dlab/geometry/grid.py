@@ -104,11 +104,10 @@ def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution
     values = map_coordinates(coarse_values, [i.ravel(), j.ravel(), k.ravel()], order=1,
                              mode="nearest").astype(np.float32).reshape(r, r, r)
     exact = np.zeros((r, r, r), bool)
-    n_exact = 0 if nested else rc ** 3
+    n_exact = rc ** 3                       # the coarse pass, nested in the fine grid or not
     if nested:
         values[::stride, ::stride, ::stride] = coarse_values
         exact[::stride, ::stride, ::stride] = True
-        n_exact = rc ** 3
     wanted = np.abs(values - level) < band
     while True:
         wanted |= _crossing_corners(values, level)
