@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -20,10 +21,50 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or a positive integer, not {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2**32:   # numpy's and torch's common range
+        raise argparse.ArgumentTypeError(f"a seed must be in 0 .. 2**32 - 1, not {text}")
+    return value
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:   # also refuses nan
         raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, not {text}")
+    return value
+
+
+MIN_GRID_RESOLUTION = 8   # below this marching cubes cannot show a shape
+
+
+def _grid_resolution(text: str) -> int:
+    value = int(text)
+    if value < MIN_GRID_RESOLUTION:
+        raise argparse.ArgumentTypeError(f"a grid needs at least {MIN_GRID_RESOLUTION} points a side, not {text}")
+    return value
+
+
+def _noise_level(text: str) -> int:
+    from .flow import NoiseSchedule
+
+    value, top = int(text), NoiseSchedule().n_levels
+    if not 0 <= value <= top:
+        raise argparse.ArgumentTypeError(f"the noise-augmentation level is an integer in 0 .. {top}, not {text}")
     return value
 
 
@@ -428,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("pairs", help="make coarse–fine training pairs (cached, resumable)")
     s.add_argument("--n", type=_positive_int, required=True, help="number of pairs")
-    s.add_argument("--seed", type=int, default=0, help="dataset seed (fixes shapes and split)")
+    s.add_argument("--seed", type=_seed, default=0, help="dataset seed (fixes shapes and split)")
     s.add_argument("--out", required=True, help="output directory")
     s.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
                    help=f"degradation (default: {DEFAULT_DEGRADATION})")
@@ -441,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
     s.add_argument("-o", "--output", required=True, help="output mesh (format from extension)")
     s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--max-faces", type=_positive_int, default=2_000_000)
     s.set_defaults(func=cmd_degrade)
 
@@ -449,14 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("pred")
     s.add_argument("gt")
     s.add_argument("--points", type=_positive_int, default=100_000)
-    s.add_argument("--tau", type=float, default=0.01)
+    s.add_argument("--tau", type=_positive_float, default=0.01)
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("curation-table",
                        help="coarse-vs-fine metrics per degradation × family (markdown + JSON)")
     s.add_argument("--per-family", type=_positive_int, default=3)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
     s.add_argument("--points", type=_positive_int, default=100_000)
     s.add_argument("--out", required=True)
@@ -465,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("samples", help="regenerate data_samples/ (one pair per family)")
     s.add_argument("--out", default="data_samples")
-    s.add_argument("--seed", type=int, default=2025)
+    s.add_argument("--seed", type=_seed, default=2025)
     s.set_defaults(func=cmd_samples)
 
     s = sub.add_parser("demo", help="run the pipeline on the shipped samples and write a picture")
@@ -490,14 +531,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
     s.add_argument("--data", default=None, help="pair folder (default: the checkpoint's, regenerated)")
-    s.add_argument("--resolution", type=_positive_int, default=64)
+    s.add_argument("--resolution", type=_grid_resolution, default=64)
     s.add_argument("--points", type=_positive_int, default=100_000)
     s.add_argument("--max-shapes", type=_positive_int, default=None)
     s.add_argument("--device", default="cpu")
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
-    s.add_argument("--narrow-band", type=float, default=None,
+    s.add_argument("--narrow-band", type=_positive_float, default=None,
                    help="decode exactly only near the surface: within this band and along every crossing "
                         "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
     s.add_argument("--quiet", action="store_true")
@@ -505,11 +546,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     def refine_options(s):
         s.add_argument("--steps", type=_positive_int, default=10, help="sampler steps")
-        s.add_argument("--cfg", type=float, default=1.0, help="classifier-free guidance scale (1: off)")
-        s.add_argument("--noise-aug", type=int, default=0, help="integer DDPM noise level added to z0")
+        s.add_argument("--cfg", type=_finite_float, default=1.0, help="classifier-free guidance scale (1: off)")
+        s.add_argument("--noise-aug", type=_noise_level, default=0, help="integer DDPM noise level added to z0")
         s.add_argument("--sampler", choices=("euler", "heun"), default="euler")
-        s.add_argument("--resolution", type=_positive_int, default=64, help="marching-cubes grid")
-        s.add_argument("--seed", type=int, default=0)
+        s.add_argument("--resolution", type=_grid_resolution, default=64, help="marching-cubes grid")
+        s.add_argument("--seed", type=_seed, default=0)
         s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
         s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
 
@@ -519,7 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preset", choices=tuple(FLOW_TRAIN_PRESETS), default="classroom")
     s.add_argument("--variant", choices=tuple(VARIANTS), default="full")
     s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
-    s.add_argument("--steps", type=int, default=None, help="override the preset's steps (0: untrained)")
+    s.add_argument("--steps", type=_nonnegative_int, default=None, help="override the preset's steps (0: untrained)")
     s.add_argument("--resume", action="store_true")
     s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
     s.add_argument("--data", default=None, help="pair folder (default: the VAE's, regenerated)")

@@ -134,3 +134,23 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     assert code == 2
     assert len(lines) == 1 and lines[0].startswith("dg3dlab: error: ") and str(path) in lines[0]
     assert not (tmp_path / "pairs").exists() and not out.parent.exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["refine", "in.ply", "-o", "out.ply", "--noise-aug", "-3"], "noise-augmentation level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--noise-aug", "1001"], "noise-augmentation level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--cfg", "nan"], "must be a finite number"),
+    (["refine", "in.ply", "-o", "out.ply", "--resolution", "2"], "at least 8 points a side"),
+    (["refine", "in.ply", "-o", "out.ply", "--seed", "-1"], "a seed must be in 0 .. 2**32 - 1"),
+    (["eval-vae", "--narrow-band", "-0.03"], "must be a positive number"),
+    (["eval-vae", "--narrow-band", "nan"], "must be a positive number"),
+    (["train-flow", "--out", "x.pt", "--steps", "-4"], "must be 0 or a positive integer"),
+    (["pairs", "--n", "3", "--out", "x", "--seed", "4294967296"], "a seed must be in 0 .. 2**32 - 1"),
+])
+def test_out_of_range_options_are_refused_before_any_work(argv, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []   # nothing written
