@@ -43,7 +43,7 @@ from .frechet import MultiViewFeatures, feature_extractor, multiview_fd
 from .geometry.grid import EmptySurfaceError
 from .geometry.sampling import sample_surface
 from .latents import encode_pairs
-from .metrics import point_metrics
+from .metrics import Reference, point_metrics
 from .models.vae import VecSetVAE
 from .refine import RefineSettings, refine_latent
 from .refiner import FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, train_flow, variant_config
@@ -107,7 +107,7 @@ class HeldOutSet:
         self.cfg, self.extractor = cfg, extractor
         self.pairs = [ds[i] for i in range(min(cfg.eval_shapes, len(ds)))]
         self._fine_features = None
-        self._insides = None
+        self._references = None
         self.curve_pairs = self.pairs[:cfg.curve_shapes]
         self.curve_fine = [sample_surface(p.fine_mesh, cfg.curve_points, seed=1) for p in self.curve_pairs]
         self.curve_coarse_cd = float(np.mean([self._curve_cd(p.coarse_mesh, f)
@@ -130,11 +130,10 @@ class HeldOutSet:
 
     def evaluate(self, meshes: list) -> dict:
         """Per-shape metric rows + FD of the row's meshes (None = empty decode) vs the fine ones."""
-        if self._insides is None:
-            from .geometry.sdf import MeshSDF
-            self._insides = [MeshSDF(p.fine_mesh).inside for p in self.pairs]
-        rows = [metric_row(m, p.fine_mesh, inside, self.cfg.n_points, i)
-                for i, (m, p, inside) in enumerate(zip(meshes, self.pairs, self._insides))]
+        if self._references is None:   # the fine side, once for every row and seed
+            self._references = [Reference.of(p.fine_mesh, self.cfg.n_points, seed=i)
+                                for i, p in enumerate(self.pairs)]
+        rows = [metric_row(m, ref) for m, ref in zip(meshes, self._references)]
         # An empty decode renders as background only: it must count, not vanish from the set.
         safe = [m if m is not None else trimesh.Trimesh() for m in meshes]
         fd = multiview_fd(self._features(safe), self.fine_features)

@@ -15,8 +15,7 @@ import numpy as np
 from .autoencoding import reconstruct
 from .data.pairs import PairDataset
 from .geometry.grid import EmptySurfaceError
-from .geometry.sdf import MeshSDF
-from .metrics import DEFAULT_METRIC_POINTS, compare_meshes
+from .metrics import DEFAULT_METRIC_POINTS, Reference, compare_meshes
 from .models.vae import VecSetVAE
 
 KEYS = ("iou", "chamfer_l1", "chamfer_l2", "fscore", "fscore_02", "normal_consistency")
@@ -51,11 +50,12 @@ _WORST = {"iou": 0.0, "chamfer_l1": 0.5, "chamfer_l2": 0.25, "fscore": 0.0, "fsc
           "normal_consistency": 0.0}
 
 
-def metric_row(pred, gt, gt_inside, n_points: int, seed: int) -> dict:
-    """The KEYS of ``pred`` vs ``gt`` (the worst values if ``pred`` is None: an empty decode)."""
+def metric_row(pred, reference: Reference) -> dict:
+    """The KEYS of ``pred`` vs the reference shape (the worst values if ``pred`` is None: an empty
+    decode)."""
     if pred is None:
         return dict(_WORST)
-    m = compare_meshes(pred, gt, n_points=n_points, seed=seed, gt_inside=gt_inside)
+    m = compare_meshes(pred, reference=reference)
     return {k: getattr(m, k) for k in KEYS}
 
 
@@ -101,7 +101,7 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
     failures = 0
     for i in items:
         pair = dataset[i]
-        fine_inside = MeshSDF(pair.fine_mesh).inside
+        fine = Reference.of(pair.fine_mesh, n_points, seed=i)   # shared by the three rows
         recon = {}
         for name, pts, nrm in (("vae_fine", pair.fine_points, pair.fine_normals),
                                ("vae_coarse", pair.coarse_points, pair.coarse_normals)):
@@ -111,9 +111,9 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
             except EmptySurfaceError:
                 recon[name] = None
                 failures += 1
-        rows["vae_fine"].append(metric_row(recon["vae_fine"], pair.fine_mesh, fine_inside, n_points, i))
-        rows["coarse"].append(metric_row(pair.coarse_mesh, pair.fine_mesh, fine_inside, n_points, i))
-        rows["vae_coarse"].append(metric_row(recon["vae_coarse"], pair.fine_mesh, fine_inside, n_points, i))
+        rows["vae_fine"].append(metric_row(recon["vae_fine"], fine))
+        rows["coarse"].append(metric_row(pair.coarse_mesh, fine))
+        rows["vae_coarse"].append(metric_row(recon["vae_coarse"], fine))
         families.append(pair.family)
 
     summary, per_family = summarise(rows, families)

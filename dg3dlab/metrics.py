@@ -19,8 +19,9 @@ from typing import Callable
 
 import numpy as np
 import trimesh
-from .geometry.neighbours import nearest
+from scipy.spatial import cKDTree
 
+from .geometry.neighbours import kdtree, nearest
 from .geometry.sampling import sample_surface
 from .geometry.sdf import MeshSDF
 
@@ -56,9 +57,14 @@ def fscore_at(d_pred_to_gt: np.ndarray, d_gt_to_pred: np.ndarray, tau: float) ->
 
 
 def point_metrics(pred_points: np.ndarray, pred_normals: np.ndarray, gt_points: np.ndarray,
-                  gt_normals: np.ndarray, tau: float = 0.01) -> dict[str, float]:
-    """Chamfer-L1/L2, F-score@τ (and @0.02), precision, recall, normal consistency of two oriented clouds."""
-    d_pred_to_gt, i_pred_to_gt = nearest(gt_points, pred_points)
+                  gt_normals: np.ndarray, tau: float = 0.01, gt_tree: cKDTree | None = None) -> dict[str, float]:
+    """Chamfer-L1/L2, F-score@τ (and @0.02), precision, recall, normal consistency of two oriented clouds.
+
+    ``gt_tree``: a k-d tree already built on ``gt_points`` (saves rebuilding it per prediction)."""
+    if gt_tree is None:
+        d_pred_to_gt, i_pred_to_gt = nearest(gt_points, pred_points)
+    else:
+        d_pred_to_gt, i_pred_to_gt = gt_tree.query(pred_points, k=1, workers=-1)
     d_gt_to_pred, i_gt_to_pred = nearest(pred_points, gt_points)
     fscore, precision, recall = fscore_at(d_pred_to_gt, d_gt_to_pred, tau)
     nc_pred = np.abs((pred_normals * gt_normals[i_pred_to_gt]).sum(1)).mean()
@@ -78,23 +84,63 @@ def volume_iou(inside_pred: Callable[[np.ndarray], np.ndarray],
                inside_gt: Callable[[np.ndarray], np.ndarray],
                n: int = DEFAULT_METRIC_POINTS, seed: int = 0, bound: float = IOU_BOUND) -> float:
     """IoU of two occupancy functions ((N,3) → (N,) bool) on uniform points in [-bound, bound]³."""
-    pts = np.random.default_rng(seed).uniform(-bound, bound, (n, 3)).astype(np.float32)
-    a, b = np.asarray(inside_pred(pts), bool), np.asarray(inside_gt(pts), bool)
+    pts = iou_points(n, seed, bound)
+    return occupancy_iou(np.asarray(inside_pred(pts), bool), np.asarray(inside_gt(pts), bool))
+
+
+def iou_points(n: int = DEFAULT_METRIC_POINTS, seed: int = 0, bound: float = IOU_BOUND) -> np.ndarray:
+    """(n, 3) float32: the uniform points of :func:`volume_iou` in [-bound, bound]³."""
+    return np.random.default_rng(seed).uniform(-bound, bound, (n, 3)).astype(np.float32)
+
+
+def occupancy_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two boolean occupancy arrays over the same points (1 when both are empty)."""
     union = (a | b).sum()
     return float((a & b).sum() / union) if union else 1.0
 
 
-def compare_meshes(pred: trimesh.Trimesh, gt: trimesh.Trimesh, n_points: int = DEFAULT_METRIC_POINTS,
-                   tau: float = 0.01, seed: int = 0,
-                   gt_inside: Callable[[np.ndarray], np.ndarray] | None = None) -> MeshMetrics:
+@dataclass
+class Reference:
+    """The reference side of :func:`compare_meshes`, computed once and reused for every prediction
+    of one shape: ``n_points`` surface samples (seed + 1) with their k-d tree, and the reference's
+    occupancy at the IoU points (seed + 2). The metrics equal those computed from scratch."""
+
+    mesh: trimesh.Trimesh
+    n_points: int
+    seed: int
+    points: np.ndarray            # (n_points, 3)
+    normals: np.ndarray           # (n_points, 3)
+    tree: cKDTree
+    inside_at_iou_points: np.ndarray   # (n_points,) bool
+
+    @classmethod
+    def of(cls, gt: trimesh.Trimesh, n_points: int = DEFAULT_METRIC_POINTS, seed: int = 0,
+           gt_inside: Callable[[np.ndarray], np.ndarray] | None = None) -> "Reference":
+        """``gt_inside`` may give the exact occupancy (e.g. an analytic SDF < 0); by default the
+        mesh's generalised winding number decides."""
+        samples = sample_surface(gt, n_points, seed=seed + 1)
+        inside = gt_inside or MeshSDF(gt).inside
+        return cls(gt, n_points, seed, samples.points, samples.normals, kdtree(samples.points),
+                   np.asarray(inside(iou_points(n_points, seed + 2)), bool))
+
+
+def compare_meshes(pred: trimesh.Trimesh, gt: trimesh.Trimesh | None = None,
+                   n_points: int = DEFAULT_METRIC_POINTS, tau: float = 0.01, seed: int = 0,
+                   gt_inside: Callable[[np.ndarray], np.ndarray] | None = None,
+                   reference: Reference | None = None) -> MeshMetrics:
     """All metrics of ``pred`` against ``gt``.
 
     ``gt_inside`` may give the reference's exact occupancy (e.g. an analytic SDF < 0); by
-    default both occupancies come from the meshes' generalised winding numbers.
+    default both occupancies come from the meshes' generalised winding numbers. Several
+    predictions of one shape: pass ``reference=Reference.of(gt, n_points, seed)`` instead of
+    ``gt`` (its ``n_points`` and ``seed`` are used).
     """
+    if reference is None:
+        if gt is None:
+            raise ValueError("compare_meshes needs gt or reference")
+        reference = Reference.of(gt, n_points, seed, gt_inside)
+    n_points, seed = reference.n_points, reference.seed
     sp = sample_surface(pred, n_points, seed=seed)
-    sg = sample_surface(gt, n_points, seed=seed + 1)
-    pm = point_metrics(sp.points, sp.normals, sg.points, sg.normals, tau)
-    gt_inside = gt_inside or MeshSDF(gt).inside
-    iou = volume_iou(MeshSDF(pred).inside, gt_inside, n_points, seed=seed + 2)
-    return MeshMetrics(iou=iou, tau=tau, **pm)
+    pm = point_metrics(sp.points, sp.normals, reference.points, reference.normals, tau, reference.tree)
+    inside_pred = np.asarray(MeshSDF(pred).inside(iou_points(n_points, seed + 2)), bool)
+    return MeshMetrics(iou=occupancy_iou(inside_pred, reference.inside_at_iou_points), tau=tau, **pm)

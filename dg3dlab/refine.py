@@ -25,9 +25,8 @@ from .flow import Trajectory
 from .geometry.grid import DEFAULT_NARROW_BAND, EmptySurfaceError
 from .geometry.io import normalize_mesh
 from .geometry.sampling import sample_surface
-from .geometry.sdf import MeshSDF
 from .evaluate import metric_row, metrics_table, summarise
-from .metrics import DEFAULT_METRIC_POINTS
+from .metrics import DEFAULT_METRIC_POINTS, Reference
 from .models.vae import VecSetVAE
 from .refiner import Refiner, sample_latents
 
@@ -173,7 +172,7 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
     families, failures = [], 0
     for i in items:
         pair = dataset[i]
-        inside = MeshSDF(pair.fine_mesh).inside
+        fine = Reference.of(pair.fine_mesh, n_points, seed=i)   # shared by the three rows
         image = pair.image if refiner.uses_image else None
         s = replace(settings, seed=pair.index)
         traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, s)
@@ -187,7 +186,7 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
                 failures += 1
         meshes["coarse"] = pair.coarse_mesh
         for name, m in meshes.items():
-            rows[name].append(metric_row(m, pair.fine_mesh, inside, n_points, i))
+            rows[name].append(metric_row(m, fine))
         families.append(pair.family)
 
     summary, per_family = summarise(rows, families)

@@ -58,3 +58,22 @@ def test_wide_fscore_matches_brute_force_and_orders_with_tau():
     c = compare_meshes(big, small, n_points=20000)
     assert c.fscore < 0.05 and c.fscore_02 > 0.95
     assert c.chamfer_l2 == pytest.approx(0.015 ** 2, rel=0.15)
+
+
+def test_a_reused_reference_gives_exactly_the_from_scratch_metrics():
+    from dg3dlab.metrics import Reference, compare_meshes
+
+    gt = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    preds = [trimesh.creation.box(extents=(0.5, 0.4, 0.6)),
+             trimesh.creation.icosphere(subdivisions=2, radius=0.28)]
+    ref = Reference.of(gt, n_points=4000, seed=7)
+    for pred in preds:
+        scratch = compare_meshes(pred, gt, n_points=4000, seed=7).as_dict()
+        reused = compare_meshes(pred, reference=ref).as_dict()
+        assert reused == scratch
+    # an exact occupancy for the reference is used, as without a reference
+    exact = lambda p: np.linalg.norm(p, axis=1) < 0.3   # noqa: E731
+    assert (compare_meshes(preds[1], reference=Reference.of(gt, 4000, 7, gt_inside=exact)).as_dict()
+            == compare_meshes(preds[1], gt, n_points=4000, seed=7, gt_inside=exact).as_dict())
+    with pytest.raises(ValueError):
+        compare_meshes(preds[0])
