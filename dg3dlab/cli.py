@@ -236,8 +236,15 @@ def cmd_eval_vae(args) -> int:
                       args.quiet or args.json, only_split="heldout")
     report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json),
-                          narrow_band=args.narrow_band)
+                          narrow_band=args.narrow_band,
+                          keep_examples=args.preview_shapes if args.preview else 0)
     print(json.dumps(report.as_json()) if args.json else report.table())
+    if args.preview:
+        from .viz.preview import save_vae_preview
+
+        picture = save_vae_preview(report, args.preview)
+        if not args.json:
+            print(f"picture: {picture}")
     if args.record:
         from ._provenance import git_commit
 
@@ -541,6 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--narrow-band", type=_positive_float, default=None,
                    help="decode exactly only near the surface: within this band and along every crossing "
                         "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
+    s.add_argument("--preview", default=None, metavar="PNG",
+                   help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
+    s.add_argument("--preview-shapes", type=_positive_int, default=6, help="shapes in --preview (one per family)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_eval_vae)
 

@@ -32,6 +32,9 @@ class VAEEvalReport:
     headroom: float
     per_family: dict = field(default_factory=dict)
     failures: int = 0
+    # kept meshes of a few shapes (one per family, first met) for a picture; not in as_json:
+    # [{"family", "index", "meshes": {"fine", "vae_fine", "coarse", "vae_coarse"}, "chamfer_l1": {…}}]
+    examples: list = field(default_factory=list, repr=False)
 
     def as_json(self) -> dict:
         return {"n_shapes": self.n_shapes, "vae_fine": self.vae_fine, "coarse": self.coarse,
@@ -84,11 +87,14 @@ def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: s
 
 def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
                  n_points: int = DEFAULT_METRIC_POINTS, max_shapes: int | None = None,
-                 progress: bool = True, narrow_band: float | None = None) -> VAEEvalReport:
+                 progress: bool = True, narrow_band: float | None = None,
+                 keep_examples: int = 0) -> VAEEvalReport:
     """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
 
     ``narrow_band`` (e.g. 0.03) decodes with exact queries near the surface only (several times
     faster; :func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`); None: dense.
+    ``keep_examples``: keep the meshes of up to this many shapes, one per family (for
+    :func:`dg3dlab.viz.preview.save_vae_preview`).
     """
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
@@ -99,6 +105,7 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
     rows = {"vae_fine": [], "coarse": [], "vae_coarse": []}
     families: list[str] = []
     failures = 0
+    examples: list[dict] = []
     for i in items:
         pair = dataset[i]
         fine = Reference.of(pair.fine_mesh, n_points, seed=i)   # shared by the three rows
@@ -114,9 +121,14 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
         rows["vae_fine"].append(metric_row(recon["vae_fine"], fine))
         rows["coarse"].append(metric_row(pair.coarse_mesh, fine))
         rows["vae_coarse"].append(metric_row(recon["vae_coarse"], fine))
+        if len(examples) < keep_examples and pair.family not in {e["family"] for e in examples}:
+            examples.append({"family": pair.family, "index": pair.index,
+                             "meshes": {"fine": pair.fine_mesh, "vae_fine": recon["vae_fine"],
+                                        "coarse": pair.coarse_mesh, "vae_coarse": recon["vae_coarse"]},
+                             "chamfer_l1": {name: rows[name][-1]["chamfer_l1"] for name in rows}})
         families.append(pair.family)
 
     summary, per_family = summarise(rows, families)
     headroom = summary["vae_fine"]["chamfer_l1"] / max(summary["coarse"]["chamfer_l1"], 1e-12)
     return VAEEvalReport(n, summary["vae_fine"], summary["coarse"], summary["vae_coarse"],
-                         float(headroom), per_family, failures)
+                         float(headroom), per_family, failures, examples)

@@ -137,3 +137,24 @@ def test_init_warm_starts_from_a_checkpoint(trained, pairs, tmp_path):
     other = replace(MODEL, width=MODEL.width * 2)
     with pytest.raises(CheckpointError, match="same architecture"):
         train_vae(tmp_path / "x.pt", other, short, pairs, progress=False, init=trained.checkpoint)
+
+
+def test_eval_vae_preview_draws_one_shape_per_family(trained, pairs, tmp_path, capsys):
+    from PIL import Image
+
+    from dg3dlab.evaluate import evaluate_vae
+
+    model, _ = build_vae_from_checkpoint(trained.checkpoint)
+    report = evaluate_vae(model, pairs, resolution=24, n_points=2000, progress=False, keep_examples=3)
+    families = [e["family"] for e in report.examples]
+    assert 1 <= len(families) <= 3 and len(set(families)) == len(families)
+    held = PairDataset(pairs, "heldout")
+    assert set(families) <= {held[i].family for i in range(len(held))}
+    assert all(set(e["meshes"]) == {"fine", "vae_fine", "coarse", "vae_coarse"} for e in report.examples)
+    picture = tmp_path / "sub" / "vae.png"
+    assert main(["eval-vae", "--ckpt", str(trained.checkpoint), "--data", str(pairs), "--resolution", "24",
+                 "--points", "2000", "--preview", str(picture), "--preview-shapes", "2", "--quiet"]) == 0
+    assert f"picture: {picture}" in capsys.readouterr().out
+    width, height = Image.open(picture).size
+    assert height > 300 and width > 100
+    assert not list(picture.parent.glob("*.tmp*"))

@@ -1,4 +1,5 @@
-"""Pictures of a refinement: prompt | input | refined, rendered the same way side by side."""
+"""Pictures of results: a refinement (prompt | input | refined) and a VAE evaluation
+(fine / VAE(fine) / coarse / VAE(coarse) of a few held-out shapes), rendered the same way."""
 
 from __future__ import annotations
 
@@ -37,3 +38,41 @@ def save_refine_preview(result, path: str | Path, title: str | None = None) -> P
         fig.savefig(tmp, dpi=90)
     plt.close(fig)
     return path
+
+
+VAE_PREVIEW_ROWS = (("fine", "fine (target)"), ("vae_fine", "VAE(fine)"), ("coarse", "coarse input"),
+                    ("vae_coarse", "VAE(coarse)"))
+
+
+def save_vae_preview(report, path: str | Path, title: str | None = None) -> Path:
+    """Write a PNG of the kept examples of ``report`` (a :class:`dg3dlab.evaluate.VAEEvalReport`
+    made with ``keep_examples``): shapes as columns, fine / VAE(fine) / coarse / VAE(coarse) as
+    rows, each titled with its Chamfer-L1 to the fine shape. Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .demo import _save_grid
+
+    if not report.examples:
+        raise ValueError("the report kept no examples (evaluate_vae(..., keep_examples=K))")
+    cols = len(report.examples)
+    fig, axes = plt.subplots(len(VAE_PREVIEW_ROWS), cols, figsize=(1.9 * cols, 8.2), squeeze=False)
+    for j, ex in enumerate(report.examples):
+        for i, (key, _) in enumerate(VAE_PREVIEW_ROWS):
+            ax, mesh = axes[i, j], ex["meshes"][key]
+            if mesh is None:   # an empty decode
+                ax.imshow(np.ones((8, 8, 3)))
+                ax.set_title("empty decode", fontsize=8)
+            else:
+                ax.imshow(render_mesh(mesh, THREE_QUARTER).rgb())
+                ax.set_title(ex["family"].replace("_", " ") if key == "fine"
+                             else f"CD-L1 {ex['chamfer_l1'][key]:.4f}", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    return _save_grid(fig, axes, [label for _, label in VAE_PREVIEW_ROWS],
+                      title or f"dg3dlab eval-vae: {cols} held-out shapes (Chamfer-L1 to the fine "
+                               f"shape; held-out mean VAE(fine) {report.vae_fine['chamfer_l1']:.4f}, "
+                               f"IoU {report.vae_fine['iou']:.3f})", Path(path))
