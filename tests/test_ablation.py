@@ -11,8 +11,8 @@ from dg3dlab.ablation import ABLATION_PRESETS, PAPER_FID, ROWS, run_ablation
 from dg3dlab.autoencoding import decode_mesh, encode_surface
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.evaluate import KEYS, metric_row
-from dg3dlab.geometry.sdf import MeshSDF
+from dg3dlab.evaluate import KEYS
+from dg3dlab.metrics import compare_meshes
 from dg3dlab.refine import RefineSettings
 
 CFG = ABLATION_PRESETS["smoke"]
@@ -59,9 +59,13 @@ def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
 
     vae, _ = build_vae_from_checkpoint(smoke_suite / "setup" / "vae.pt")
     pair = PairDataset(smoke_suite / "setup" / "pairs", "heldout")[0]
-    inside = MeshSDF(pair.fine_mesh).inside
     coarse = json.loads((smoke_suite / "runs" / "coarse-s0" / "result.json").read_text())
-    direct = metric_row(pair.coarse_mesh, pair.fine_mesh, inside, CFG.n_points, 0)
+
+    def direct_metrics(mesh):   # from scratch: no reference reused across rows
+        m = compare_meshes(mesh, pair.fine_mesh, n_points=CFG.n_points, seed=0)
+        return {k: getattr(m, k) for k in KEYS}
+
+    direct = direct_metrics(pair.coarse_mesh)
     assert coarse["metrics"]["per_shape"][0] == pytest.approx(direct)
     enc = encode_surface(vae, pair.coarse_points, pair.coarse_normals, seed=pair.index)
     with torch.no_grad():
@@ -72,7 +76,7 @@ def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
     # marching-cubes vertex can move: 2.3e-4 in normal consistency on one machine; a wrong path
     # (not the identity, another shape, another decode) moves every metric by percent.
     assert untrained["metrics"]["per_shape"][0] == pytest.approx(
-        metric_row(mesh, pair.fine_mesh, inside, CFG.n_points, 0), rel=2e-3)
+        direct_metrics(mesh), rel=2e-3)
 
 
 def test_bad_rows_give_one_line_error(smoke_suite, capsys):
