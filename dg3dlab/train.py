@@ -65,7 +65,7 @@ VAE_TRAIN_PRESETS: dict[str, VAETrainConfig] = {
     "smoke": VAETrainConfig(steps=40, batch_size=4, warmup=5, n_sdf_queries=512, eval_every=20,
                             checkpoint_every=20, eval_shapes=2, n_pairs=8, data_preset="smoke",
                             bf16=False),
-    "lecture": VAETrainConfig(steps=1800, n_pairs=400),
+    "lecture": VAETrainConfig(steps=1450, n_pairs=400, anchor_jitter=0.01),
     "classroom": VAETrainConfig(steps=10000, anchor_jitter=0.01),
     "paper": VAETrainConfig(steps=200_000, batch_size=64, n_sdf_queries=16384, n_pairs=100_000,
                             data_preset="paper", eval_every=2000, checkpoint_every=2000),

@@ -65,7 +65,7 @@ VAE_PRESETS: dict[str, VAEConfig] = {
     # A few seconds of training; for tests.
     "smoke": VAEConfig(n_points=512, n_tokens=32, latent_channels=8, width=32, heads=2,
                        decoder_self_layers=1),
-    # Trains in ≤ 15 min on a laptop CPU.
+    # Trains in ≤ 15 min on 2 CPU cores without bf16 (dg3dlab.train's "lecture" preset).
     "lecture": VAEConfig(n_tokens=128, width=96, decoder_self_layers=2),
     # The defaults, with the local decoder (measured: reaches the global decoder's held-out
     # SDF error in ~40 % of the steps; see the VAE checkpoint README).

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The lecture VAE preset, measured: train it (its steps fixed by the preset), then evaluate it on the
+# held-out pairs with a picture. Writes results/vae-lecture/{manifest,history,eval}.json + preview.png.
+# About 15 min of training on 2 CPU cores without native bf16, plus ~8 min for the 400 pairs when
+# PAIRS does not exist yet (the lecture preset uses the first 400 pairs of a classroom folder).
+set -euo pipefail
+DG=${DG:-.venv/bin/dg3dlab}
+PAIRS=${PAIRS:-runs/pairs-classroom-s0}
+RUN=${RUN:-runs/vae-lecture}
+OUT=${OUT:-results/vae-lecture}
+
+[ -d "$PAIRS" ] || $DG pairs --n 400 --seed 0 --out "$PAIRS" --workers 2
+$DG train-vae --preset lecture --out "$RUN/vae_lecture.pt" --data "$PAIRS"
+mkdir -p "$OUT"
+cp "$RUN/vae_lecture.manifest.json" "$OUT/manifest.json"
+cp "$RUN/vae_lecture.history.json" "$OUT/history.json"
+$DG eval-vae --ckpt "$RUN/vae_lecture.pt" --data "$PAIRS" --narrow-band 0.03 --json \
+    --preview "$OUT/preview.png" > "$OUT/eval.json.tmp"
+mv "$OUT/eval.json.tmp" "$OUT/eval.json"
