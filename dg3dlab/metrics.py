@@ -61,10 +61,7 @@ def point_metrics(pred_points: np.ndarray, pred_normals: np.ndarray, gt_points: 
     """Chamfer-L1/L2, F-score@τ (and @0.02), precision, recall, normal consistency of two oriented clouds.
 
     ``gt_tree``: a k-d tree already built on ``gt_points`` (saves rebuilding it per prediction)."""
-    if gt_tree is None:
-        d_pred_to_gt, i_pred_to_gt = nearest(gt_points, pred_points)
-    else:
-        d_pred_to_gt, i_pred_to_gt = gt_tree.query(pred_points, k=1, workers=-1)
+    d_pred_to_gt, i_pred_to_gt = nearest(gt_points, pred_points, tree=gt_tree)
     d_gt_to_pred, i_gt_to_pred = nearest(pred_points, gt_points)
     fscore, precision, recall = fscore_at(d_pred_to_gt, d_gt_to_pred, tau)
     nc_pred = np.abs((pred_normals * gt_normals[i_pred_to_gt]).sum(1)).mean()
@@ -105,7 +102,6 @@ class Reference:
     of one shape: ``n_points`` surface samples (seed + 1) with their k-d tree, and the reference's
     occupancy at the IoU points (seed + 2). The metrics equal those computed from scratch."""
 
-    mesh: trimesh.Trimesh
     n_points: int
     seed: int
     points: np.ndarray            # (n_points, 3)
@@ -120,7 +116,7 @@ class Reference:
         mesh's generalised winding number decides."""
         samples = sample_surface(gt, n_points, seed=seed + 1)
         inside = gt_inside or MeshSDF(gt).inside
-        return cls(gt, n_points, seed, samples.points, samples.normals, kdtree(samples.points),
+        return cls(n_points, seed, samples.points, samples.normals, kdtree(samples.points),
                    np.asarray(inside(iou_points(n_points, seed + 2)), bool))
 
 

@@ -22,7 +22,8 @@ def kdtree(points: np.ndarray) -> cKDTree:
     return cKDTree(points, leafsize=64, balanced_tree=False, compact_nodes=False)
 
 
-def nearest(points: np.ndarray, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def nearest(points: np.ndarray, queries: np.ndarray, k: int = 1,
+            tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Distances and indices of the k nearest ``points`` to each query: (Q,) each for k = 1,
-    else (Q, k). All cores (``workers=-1``)."""
-    return kdtree(points).query(queries, k=k, workers=-1)
+    else (Q, k). All cores (``workers=-1``). ``tree``: one already built on ``points``."""
+    return (kdtree(points) if tree is None else tree).query(queries, k=k, workers=-1)
