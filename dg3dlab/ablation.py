@@ -20,12 +20,19 @@ Layout of the output folder (a finished row × seed is reused, a half-trained on
     DIR/runs/<row>-s<seed>/      refiner checkpoint + training state + result.json
     DIR/ablation.{json,csv,md}   the table (see :mod:`dg3dlab.viz.ablation_report`)
     DIR/bars.png, DIR/curves.png
+
+``coarse`` and ``no-train`` do not depend on the seed (no training, no random choice that the
+seed reaches), so they run once and the other seeds reuse that result (tested). ``workers`` > 1
+runs row × seed jobs in that many processes, the CPU's threads split between them: on 2 cores
+2 × 1 thread keeps both busy through the single-threaded parts (renders, metrics, Python).
 """
 
 from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -50,6 +57,7 @@ from .refiner import FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, train
 
 ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
+SEED_FREE_ROWS = ("coarse", "no-train")   # run once; every seed reuses the first seed's result
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
 PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
@@ -60,7 +68,7 @@ PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug":
 class AblationConfig:
     """One budget for every row.
 
-    steps/batch_size: flow training of each trained row × seed (base: ``flow_preset``)
+    steps/batch_size/warmup: flow training of each trained row × seed (base: ``flow_preset``)
     eval_shapes, resolution, n_points: the final held-out evaluation (64³ narrow-band decode)
     curve_*: the cheap Chamfer-L1 evaluation every ``curve_every`` steps on the first shapes
     fd_*: renders of the image metric (the paper's 20 views at 299²)
@@ -71,13 +79,14 @@ class AblationConfig:
 
     flow_preset: str = "classroom"
     dit_preset: str = "classroom"
-    steps: int = 500
+    steps: int = 250
     batch_size: int = 8
+    warmup: int = 50
     eval_shapes: int = 12
     resolution: int = 64
     n_points: int = 100_000
     sampler_steps: int = 10
-    curve_every: int = 125
+    curve_every: int = 50
     curve_shapes: int = 4
     curve_resolution: int = 48
     curve_points: int = 20_000
@@ -87,7 +96,7 @@ class AblationConfig:
 
 
 ABLATION_PRESETS = {
-    "smoke": AblationConfig(flow_preset="smoke", dit_preset="smoke", steps=12, batch_size=4,
+    "smoke": AblationConfig(flow_preset="smoke", dit_preset="smoke", steps=12, batch_size=4, warmup=5,
                             eval_shapes=2, resolution=32, n_points=5000, sampler_steps=2,
                             curve_every=6, curve_shapes=1, curve_resolution=24, curve_points=2000,
                             fd_resolution=64, fd_views=20, improvement=0.1),
@@ -169,7 +178,7 @@ def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution:
 
 def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
     base = replace(FLOW_TRAIN_PRESETS[cfg.flow_preset], steps=cfg.steps, batch_size=cfg.batch_size,
-                   eval_every=cfg.curve_every, checkpoint_every=cfg.curve_every,
+                   warmup=cfg.warmup, eval_every=cfg.curve_every, checkpoint_every=cfg.curve_every,
                    eval_shapes=min(8, cfg.eval_shapes), seed=seed)
     return variant_config(base, "full" if row == "no-train" else row)
 
@@ -254,11 +263,13 @@ def rewrite_report(out) -> dict:
 def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: list[int],
                  rows: list[str] = list(ROWS), features: str = "hog", inception=None,
                  device: str = "cpu", progress: bool = True, preset: str | None = None,
-                 on_result=None) -> dict:
+                 on_result=None, workers: int = 1) -> dict:
     """Run (or resume) every row × seed and write the report; returns the ablation.json dict.
 
-    A row × seed whose ``result.json`` exists with the same identity is reused. ``on_result``
-    (row, seed) is called after each new result — e.g. to stop a run half-way in a test.
+    A row × seed whose ``result.json`` exists with the same identity is reused; a row of
+    :data:`SEED_FREE_ROWS` runs for the first seed only. ``workers`` > 1: that many processes
+    (spawned), each with its share of the CPU threads. ``on_result`` (row, seed) is called after
+    each new result — e.g. to stop a run half-way in a test.
     """
     from .viz.ablation_report import write_report
 
@@ -272,32 +283,88 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     extractor = feature_extractor(features, inception, device)
     vae = vae.to(device).eval()
     identity = _identity(cfg, vae, data_root, extractor.label)
-    held = HeldOutSet(data_root, cfg, extractor)
-    results = {}
-    items = [(r, s) for r in rows for s in seeds]
+    results = {(r, s): _stored(out, r, s, identity) for r in rows for s in seeds}
+    # Trained rows first: the long jobs start early and the pool ends evenly.
+    todo = sorted(((r, s) for (r, s), res in results.items() if res is None
+                   and not (r in SEED_FREE_ROWS and s != seeds[0])),
+                  key=lambda item: item[0] in SEED_FREE_ROWS)
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(items, desc="ablate", unit="run")
-    for row, seed in items:
-        folder = out / "runs" / f"{row}-s{seed}"
-        path = folder / "result.json"
-        result = None
-        if path.exists():
-            stored = json.loads(path.read_text())
-            if stored.get("identity") == identity:
-                result = stored
-        if result is None:
-            if bar is not None:
-                bar.set_postfix_str(f"{row} seed {seed}")
-            result = {**run_row(row, seed, cfg, vae, data_root, held, folder, device, progress),
-                      "identity": identity}
-            atomic_write_text(path, json.dumps(result, indent=1))
-            if on_result is not None:
-                on_result(row, seed)
+        bar = tqdm(total=len(results), initial=len(results) - len(todo), desc="ablate", unit="run")
+
+    def finished(row, seed, result):
         results[(row, seed)] = result
         if bar is not None:
             bar.update(1)
+        if on_result is not None:
+            on_result(row, seed)
+
+    job = dict(cfg=cfg, data_root=str(data_root), out=str(out), identity=identity, device=device)
+    if workers <= 1 or len(todo) <= 1:
+        held = HeldOutSet(data_root, cfg, extractor) if todo else None
+        for row, seed in todo:
+            if bar is not None:
+                bar.set_postfix_str(f"{row} seed {seed}")
+            finished(row, seed, _run_and_store(row, seed, vae, held, progress=progress, **job))
+    else:
+        # Every latent cache a job reads, made here first: two processes must not build one twice.
+        for fcfg in {_row_flow_config(cfg, r, 0).strategy: _row_flow_config(cfg, r, 0)
+                     for r, _ in todo if r != "coarse"}.values():
+            for split in ("train", "heldout"):
+                encode_pairs(vae, data_root, split, fcfg.strategy, seed=fcfg.match_seed,
+                             progress=progress)
+        threads = max(1, torch.get_num_threads() // workers)
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
+                                 initargs=(vae.cpu(), features, inception, threads)) as pool:
+            futures = {pool.submit(_worker_job, row, seed, **job): (row, seed) for row, seed in todo}
+            for fut in as_completed(futures):
+                finished(*futures[fut], fut.result())
+        vae.to(device)
+    for row in SEED_FREE_ROWS:            # the other seeds: the first seed's result, relabelled
+        first = results.get((row, seeds[0]))
+        for seed in seeds[1:]:
+            if first is not None and results[(row, seed)] is None:
+                results[(row, seed)] = {**first, "seed": seed, "reused_from_seed": seeds[0]}
+                atomic_write_text(out / "runs" / f"{row}-s{seed}" / "result.json",
+                                  json.dumps(results[(row, seed)], indent=1))
+                finished(row, seed, results[(row, seed)])
     if bar is not None:
         bar.close()
     return write_report(out, results, rows, seeds, cfg, identity, preset)
+
+
+def _stored(out: Path, row: str, seed: int, identity: dict) -> dict | None:
+    """The finished result of a row × seed made with this identity, or None."""
+    path = out / "runs" / f"{row}-s{seed}" / "result.json"
+    if path.exists():
+        stored = json.loads(path.read_text())
+        if stored.get("identity") == identity:
+            return stored
+    return None
+
+
+def _run_and_store(row, seed, vae, held, cfg, data_root, out, identity, device, progress) -> dict:
+    folder = Path(out) / "runs" / f"{row}-s{seed}"
+    result = {**run_row(row, seed, cfg, vae, data_root, held, folder, device, progress),
+              "identity": identity}
+    atomic_write_text(folder / "result.json", json.dumps(result, indent=1))
+    return result
+
+
+# One worker process's state: the VAE and the held-out set, made once per process.
+_WORKER: dict = {}
+
+
+def _worker_start(vae: VecSetVAE, features: str, inception, threads: int) -> None:
+    torch.set_num_threads(threads)
+    _WORKER.update(vae=vae.eval(), features=features, inception=inception, held=None)
+
+
+def _worker_job(row, seed, cfg, data_root, out, identity, device) -> dict:
+    w = _WORKER
+    if w["held"] is None:
+        w["vae"] = w["vae"].to(device)
+        w["held"] = HeldOutSet(data_root, cfg, feature_extractor(w["features"], w["inception"], device))
+    return _run_and_store(row, seed, w["vae"], w["held"], cfg, data_root, out, identity, device,
+                          progress=False)

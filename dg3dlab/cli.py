@@ -391,9 +391,10 @@ def cmd_ablate(args) -> int:
     summary = run_ablation(out, vae, root, ABLATION_PRESETS[args.preset], list(range(args.seeds)),
                            rows, features="inception" if args.inception else "hog",
                            inception=args.inception, device=args.device, progress=not args.quiet,
-                           preset=args.preset)
+                           preset=args.preset, workers=args.workers)
     manifest = {"command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
                 "commit": git_commit(), "preset": args.preset, "seeds": args.seeds, "rows": rows,
+                "workers": args.workers,
                 "vae": _relative(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": _relative(root),
                 "device": args.device, "seconds_this_call": round(time.perf_counter() - t0, 1),
                 "machine": machine()}
@@ -605,7 +606,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--inception", default=None,
                    help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
     s.add_argument("--device", default="cpu")
-    s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--workers", type=_positive_int, default=2,
+                   help="processes for pair generation and for the row × seed runs "
+                        "(the CPU threads are split between them)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_ablate)
 

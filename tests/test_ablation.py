@@ -109,3 +109,37 @@ def test_interrupted_suite_resumes_to_the_same_table(smoke_pairs, smoke_vae, tmp
         for key in KEYS + ("fd",):
             assert a["metrics"][key]["mean"] == pytest.approx(b["metrics"][key]["mean"], rel=1e-6)
         assert [p["chamfer_l1"] for p in a["curve"]] == pytest.approx([p["chamfer_l1"] for p in b["curve"]])
+
+
+def test_seed_free_rows_do_not_depend_on_the_seed(smoke_pairs, smoke_vae, tmp_path):
+    """Why coarse and no-train run once: computed for two seeds, their metrics are equal."""
+    from dg3dlab.ablation import SEED_FREE_ROWS, HeldOutSet, run_row
+    from dg3dlab.frechet import feature_extractor
+
+    vae, _ = smoke_vae
+    held = HeldOutSet(smoke_pairs, CFG, feature_extractor("hog", None, "cpu"))
+    for row in SEED_FREE_ROWS:
+        a, b = (run_row(row, seed, CFG, vae, smoke_pairs, held, tmp_path / f"{row}-s{seed}",
+                        progress=False) for seed in (0, 7))
+        assert a["metrics"]["per_shape"] == b["metrics"]["per_shape"]
+        assert a["metrics"]["fd"] == b["metrics"]["fd"]
+
+
+def test_two_workers_give_the_serial_table(smoke_pairs, smoke_vae, tmp_path):
+    """Row × seed jobs in two processes (one thread each): the same results as one process,
+    each seed-free row run once and relabelled for the other seed."""
+    vae, _ = smoke_vae
+    rows, seeds = ["coarse", "full", "no-train"], [0, 1]
+    serial = run_ablation(tmp_path / "serial", vae, smoke_pairs, CFG, seeds, rows, progress=False)
+    done = []
+    parallel = run_ablation(tmp_path / "parallel", vae, smoke_pairs, CFG, seeds, rows, progress=False,
+                            workers=2, on_result=lambda r, s: done.append((r, s)))
+    assert sorted(done) == sorted((r, s) for r in rows for s in seeds)
+    for row in ("coarse", "no-train"):
+        copy = json.loads((tmp_path / "parallel" / "runs" / f"{row}-s1" / "result.json").read_text())
+        assert copy["reused_from_seed"] == 0 and copy["seed"] == 1
+    for a, b in zip(serial["rows"], parallel["rows"]):
+        assert a["name"] == b["name"]
+        for key in KEYS + ("fd",):
+            # Training in one thread instead of two may sum in another order: last bits only.
+            assert a["metrics"][key]["per_seed"] == pytest.approx(b["metrics"][key]["per_seed"], rel=1e-3)
