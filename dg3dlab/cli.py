@@ -49,6 +49,16 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _png_path(text: str) -> str:
+    """A picture to write at the end of a long command: refused up front, not after the work."""
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"a picture is written as PNG: {text} does not end in .png")
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name ending in .png")
+    return text
+
+
 MIN_GRID_RESOLUTION = 8   # below this marching cubes cannot show a shape
 
 
@@ -549,7 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--narrow-band", type=_positive_float, default=None,
                    help="decode exactly only near the surface: within this band and along every crossing "
                         "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
-    s.add_argument("--preview", default=None, metavar="PNG",
+    s.add_argument("--preview", default=None, metavar="PNG", type=_png_path,
                    help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
     s.add_argument("--preview-shapes", type=_positive_int, default=6, help="shapes in --preview (one per family)")
     s.add_argument("--quiet", action="store_true")
@@ -618,7 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--image", default=None,
                    help="prompt image (default: a front view rendered from the input)")
     s.add_argument("--ckpt", default=None, help="refiner checkpoint (default: the shipped one)")
-    s.add_argument("--preview", default=None, help="write an input-vs-refined PNG here")
+    s.add_argument("--preview", default=None, type=_png_path, help="write an input-vs-refined PNG here")
     s.add_argument("--max-faces", type=_positive_int, default=2_000_000)
     s.add_argument("--quiet", action="store_true")
     refine_options(s)
@@ -628,7 +638,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="smaller sizes (≤ 60 s)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--out", default=None, help="also write the JSON here")
-    s.add_argument("--plot", default=None, help="write a PNG of speed-ups and scaling here")
+    s.add_argument("--plot", default=None, type=_png_path, help="write a PNG of speed-ups and scaling here")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("info", help="versions and backends in use")

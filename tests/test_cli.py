@@ -146,6 +146,9 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     (["eval-vae", "--narrow-band", "nan"], "must be a positive number"),
     (["train-flow", "--out", "x.pt", "--steps", "-4"], "must be 0 or a positive integer"),
     (["pairs", "--n", "3", "--out", "x", "--seed", "4294967296"], "a seed must be in 0 .. 2**32 - 1"),
+    (["eval-vae", "--preview", "look.jpg"], "does not end in .png"),
+    (["refine", "in.ply", "-o", "out.ply", "--preview", "preview"], "does not end in .png"),
+    (["bench", "--plot", "bench.svg"], "does not end in .png"),
 ])
 def test_out_of_range_options_are_refused_before_any_work(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
@@ -154,3 +157,13 @@ def test_out_of_range_options_are_refused_before_any_work(argv, message, tmp_pat
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []   # nothing written
+
+
+def test_a_preview_path_that_is_a_folder_is_refused_before_the_evaluation(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "pictures.png").mkdir()
+    with pytest.raises(SystemExit) as exit_info:
+        main(["eval-vae", "--preview", "pictures.png"])   # would evaluate for minutes first
+    assert exit_info.value.code == 2
+    assert "pictures.png is a folder" in capsys.readouterr().err
+    assert [p.name for p in tmp_path.iterdir()] == ["pictures.png"]
