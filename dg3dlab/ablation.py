@@ -318,8 +318,14 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
                                  initargs=(vae.cpu(), features, inception, threads)) as pool:
             futures = {pool.submit(_worker_job, row, seed, **job): (row, seed) for row, seed in todo}
-            for fut in as_completed(futures):
-                finished(*futures[fut], fut.result())
+            try:
+                for fut in as_completed(futures):
+                    finished(*futures[fut], fut.result())
+            except BaseException:
+                # A failed job (or Ctrl-C): start nothing new; finished results are on disk.
+                for fut in futures:
+                    fut.cancel()
+                raise
         vae.to(device)
     for row in SEED_FREE_ROWS:            # the other seeds: the first seed's result, relabelled
         first = results.get((row, seeds[0]))

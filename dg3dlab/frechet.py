@@ -32,7 +32,7 @@ import torch
 import trimesh
 from scipy import linalg
 
-from .geometry.render import dodecahedron_cameras, render_mesh, resize_image
+from .geometry.render import dodecahedron_cameras, render_mesh_views, resize_image
 
 PAPER_DISTANCE = 2.14        # camera distance for a shape inside the unit sphere
 UNIT_BOX_RADIUS = math.sqrt(3) / 2
@@ -82,7 +82,7 @@ def render_views(mesh: trimesh.Trimesh, resolution: int = 299, n_views: int = 20
     The unit box's corner sphere (radius √3/2) plays the unit sphere: the camera distance is
     scaled by it, so every shape of a comparison is seen from the same place."""
     cams = dodecahedron_cameras(resolution, PAPER_DISTANCE * UNIT_BOX_RADIUS)[:n_views]
-    return np.stack([render_mesh(mesh, cam).shaded for cam in cams])
+    return np.stack([view.shaded for view in render_mesh_views(mesh, cams)])
 
 
 # ------------------------------------------------------------------ feature extractors

@@ -143,3 +143,17 @@ def test_two_workers_give_the_serial_table(smoke_pairs, smoke_vae, tmp_path):
         for key in KEYS + ("fd",):
             # Training in one thread instead of two may sum in another order: last bits only.
             assert a["metrics"][key]["per_seed"] == pytest.approx(b["metrics"][key]["per_seed"], rel=1e-3)
+
+
+def test_a_failing_job_in_a_worker_is_reported_as_in_one_process(smoke_pairs, smoke_vae, tmp_path):
+    """An error in a worker process reaches the caller as itself (the CLI prints it in one line)."""
+    from dg3dlab.errors import CheckpointError
+
+    vae, _ = smoke_vae
+    stale = tmp_path / "runs" / "full-s0" / "refiner.state.pt"   # a broken training state
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="full-s0"):
+        run_ablation(tmp_path, vae, smoke_pairs, CFG, [0], ["full", "no-image"], progress=False,
+                     workers=2)
+    assert stale.read_bytes() == b"not a checkpoint"      # left for the user to look at

@@ -22,6 +22,7 @@ Views used in the paper's protocol:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -134,23 +135,14 @@ class Camera:
         """Per-pixel rays, row-major over (v, u): origins (H*W, 3) and directions (H*W, 3).
 
         Directions are scaled so their component along ``forward`` is exactly 1; hence the
-        ray parameter of a hit *is* its depth (for both projections).
+        ray parameter of a hit *is* its depth (for both projections). Computed once per camera
+        (a camera is immutable) and returned read-only: the 20 views of the image metric are
+        the same for every shape.
         """
-        res = int(self.resolution)
-        right, down, forward = self.frame()
-        c = (res - 1) / 2.0
-        grid = np.arange(res, dtype=np.float64) - c
-        vv, uu = np.meshgrid(grid, grid, indexing="ij")  # rows, cols
-        pos = np.asarray(self.position, dtype=np.float64)
-        if self.projection == "perspective":
-            f = self.focal_px()
-            d = (uu / f)[..., None] * right + (vv / f)[..., None] * down + forward
-            origins = np.broadcast_to(pos, d.shape)
-        else:
-            s = self.pixel_size()
-            origins = pos + (uu * s)[..., None] * right + (vv * s)[..., None] * down
-            d = np.broadcast_to(forward, origins.shape)
-        return np.ascontiguousarray(origins.reshape(-1, 3)), np.ascontiguousarray(d.reshape(-1, 3))
+        try:
+            return _camera_rays(self)
+        except TypeError:   # a field given as a list or array: not hashable, so not cached
+            return _camera_rays.__wrapped__(self)
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points (N, 3) → pixel coordinates (N, 2) as (u, v) and depth (N,)."""
@@ -170,6 +162,27 @@ class Camera:
 # --------------------------------------------------------------------------------------------
 # rendering
 # --------------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=64)
+def _camera_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    res = int(camera.resolution)
+    right, down, forward = camera.frame()
+    c = (res - 1) / 2.0
+    grid = np.arange(res, dtype=np.float64) - c
+    vv, uu = np.meshgrid(grid, grid, indexing="ij")  # rows, cols
+    pos = np.asarray(camera.position, dtype=np.float64)
+    if camera.projection == "perspective":
+        f = camera.focal_px()
+        d = (uu / f)[..., None] * right + (vv / f)[..., None] * down + forward
+        origins = np.broadcast_to(pos, d.shape)
+    else:
+        s = camera.pixel_size()
+        origins = pos + (uu * s)[..., None] * right + (vv * s)[..., None] * down
+        d = np.broadcast_to(forward, origins.shape)
+    origins, d = np.ascontiguousarray(origins.reshape(-1, 3)), np.ascontiguousarray(d.reshape(-1, 3))
+    origins.flags.writeable = d.flags.writeable = False
+    return origins, d
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
@@ -215,15 +228,31 @@ def _intersector(mesh: trimesh.Trimesh):
 
 def render_mesh(mesh: trimesh.Trimesh, camera: Camera) -> RenderResult:
     """Ray-cast ``mesh`` from ``camera``: depth, camera-facing flat normals, mask, grey shading."""
+    return render_mesh_views(mesh, [camera])[0]
+
+
+def render_mesh_views(mesh: trimesh.Trimesh, cameras: list[Camera]) -> list[RenderResult]:
+    """:func:`render_mesh` from several cameras; the mesh's arrays are read once for all of
+    them (each read of a cached trimesh property re-hashes the mesh)."""
+    faces = np.asarray(mesh.faces)
+    if len(faces) == 0:
+        return [_render(None, camera) for camera in cameras]
+    arrays = (_intersector(mesh), np.asarray(mesh.vertices), faces, np.asarray(mesh.face_normals),
+              mesh)
+    return [_render(arrays, camera) for camera in cameras]
+
+
+def _render(arrays, camera: Camera) -> RenderResult:
     res = int(camera.resolution)
     shape = (res, res)
     origins, dirs = camera.rays()
     n_pix = origins.shape[0]
 
-    if len(mesh.faces) == 0:
+    if arrays is None:
         tri = np.full(n_pix, -1, dtype=np.int64)
     else:
-        tri = np.asarray(_intersector(mesh).intersects_first(origins, dirs), dtype=np.int64)
+        intersector, vertices, faces, face_normals, mesh = arrays
+        tri = np.asarray(intersector.intersects_first(origins, dirs), dtype=np.int64)
 
     hit = np.flatnonzero(tri >= 0)
     depth = np.full(n_pix, np.inf, dtype=np.float64)
@@ -234,8 +263,8 @@ def render_mesh(mesh: trimesh.Trimesh, camera: Camera) -> RenderResult:
         ti = tri[hit]
         o = origins[hit]
         d = dirs[hit]
-        v0 = mesh.vertices[mesh.faces[ti, 0]]
-        fn = np.asarray(mesh.face_normals)[ti]
+        v0 = vertices[faces[ti, 0]]
+        fn = face_normals[ti]
         denom = np.einsum("ij,ij->i", d, fn)
         ok = np.abs(denom) > 1e-12
         # Exact float64 ray/plane hit; d·forward == 1 so t is the depth directly.
