@@ -30,6 +30,7 @@ runs row × seed jobs in that many processes, the CPU's threads split between th
 from __future__ import annotations
 
 import json
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -364,7 +365,23 @@ _WORKER: dict = {}
 
 def _worker_start(vae: VecSetVAE, features: str, inception, threads: int) -> None:
     torch.set_num_threads(threads)
+    _exit_with_parent()
     _WORKER.update(vae=vae.eval(), features=features, inception=inception, held=None)
+
+
+def _exit_with_parent(poll_seconds: float = 0.5) -> None:
+    """A worker whose parent was killed (kill -9: no chance to stop its pool) would train on
+    unwatched; it exits instead. Its finished results are on disk, the rest resumes."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll_seconds)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
 def _worker_job(row, seed, cfg, data_root, out, identity, device) -> dict:

@@ -17,8 +17,22 @@ CLI = [sys.executable, "-m", "dg3dlab.cli"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
-def _kill_when(cmd, cwd, ready, timeout=240) -> None:
-    """Start ``cmd``; SIGKILL it as soon as ``ready()`` holds (fail if it finishes first)."""
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _alive(pid: int) -> bool:
+    """Running (not gone, not a zombie waiting to be reaped)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
+
+
+def _kill_when(cmd, cwd, ready, timeout=240) -> list[int]:
+    """Start ``cmd``; SIGKILL it as soon as ``ready()`` holds (fail if it finishes first).
+    Returns the pids of the children it had then (e.g. worker processes)."""
     proc = subprocess.Popen(cmd, cwd=cwd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t0 = time.monotonic()
     while not ready():
@@ -28,9 +42,11 @@ def _kill_when(cmd, cwd, ready, timeout=240) -> None:
             proc.kill()
             pytest.fail("never reached the point to kill it at")
         time.sleep(0.05)
+    children = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert proc.returncode == -signal.SIGKILL
+    return children
 
 
 def _run(cmd, cwd):
@@ -82,7 +98,12 @@ def test_killed_ablation_resumes_and_reuses_finished_rows(tmp_path):
     out = tmp_path / "ablate"
     cmd = CLI + ["ablate", "--preset", "smoke", "--seeds", "1", "--rows", "coarse,full,no-train",
                  "--out", str(out)]
-    _kill_when(cmd, tmp_path, lambda: (out / "runs" / "coarse-s0" / "result.json").exists())
+    workers = _kill_when(cmd, tmp_path, lambda: (out / "runs" / "coarse-s0" / "result.json").exists())
+    # Its worker processes (2 by default) do not train on without it.
+    deadline = time.monotonic() + 10
+    while any(map(_alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert workers and not any(map(_alive, workers))
     first = (out / "runs" / "coarse-s0" / "result.json").read_bytes()
     _run(cmd, tmp_path)
     assert (out / "runs" / "coarse-s0" / "result.json").read_bytes() == first   # reused, not redone
