@@ -29,12 +29,13 @@ runs row × seed jobs in that many processes, the CPU's threads split between th
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from dataclasses import asdict, dataclass, replace
+from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -317,7 +318,7 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
                              progress=progress)
         threads = max(1, torch.get_num_threads() // workers)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
-                                 initargs=(vae.cpu(), features, inception, threads)) as pool:
+                                 initargs=(copy.deepcopy(vae).cpu(), features, inception, threads)) as pool:
             futures = {pool.submit(_worker_job, row, seed, **job): (row, seed) for row, seed in todo}
             try:
                 for fut in as_completed(futures):
@@ -327,7 +328,6 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
                 for fut in futures:
                     fut.cancel()
                 raise
-        vae.to(device)
     for row in SEED_FREE_ROWS:            # the other seeds: the first seed's result, relabelled
         first = results.get((row, seeds[0]))
         for seed in seeds[1:]:
