@@ -1,0 +1,66 @@
+"""Does a refiner use its image prompt? Three measurements on the held-out pairs.
+
+    python scripts/image_prompt_use.py [--ckpt REFINER] [--vae VAE] [--data PAIRS]
+
+1. The refined latent's error ‖z − z1‖² / ‖z0 − z1‖² with the true prompt, another shape's
+   prompt, a blank (white) prompt, and the true prompt with guidance 3: a refiner that reads the
+   image gets worse with the wrong or blank one.
+2. The adaLN gates of every DiT block (mean |gate| over random times): a cross-attention gate near
+   zero next to large self-attention / FFN gates means the network switched its condition off.
+3. How much the image tokens vary from image to image, against their overall spread: tokens that
+   hardly change with the image carry nothing the flow could use.
+"""
+
+import argparse
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from dg3dlab.latents import encode_pairs
+from dg3dlab.models.dit import timestep_features
+from dg3dlab.refiner import _batch, build_refiner_from_checkpoint, sample_latents
+from dg3dlab.train import build_vae_from_checkpoint
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--ckpt", default="data_samples/checkpoints/refiner_classroom.pt")
+    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt")
+    parser.add_argument("--data", default="runs/pairs-classroom-s0")
+    args = parser.parse_args()
+
+    vae, _ = build_vae_from_checkpoint(args.vae)
+    refiner, payload = build_refiner_from_checkpoint(args.ckpt, vae)
+    cfg = payload["train_config"]
+    lp = encode_pairs(vae, args.data, "heldout", cfg["strategy"], seed=cfg["match_seed"], progress=False)
+    batch = _batch(lp, np.arange(len(lp)), float(refiner.latent_scale), "cpu")
+    images = batch["images"]
+    coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
+
+    def error(prompt, guidance=1.0) -> float:
+        z = sample_latents(refiner, batch["z0"], prompt, 10, guidance=guidance, seed=0).final
+        return float((z - batch["z1"]).pow(2).mean()) / coarse
+
+    print(f"1. refined latent error / coarse latent error, {len(lp)} held-out pairs")
+    for label, prompt, guidance in (("true prompt", images, 1.0),
+                                    ("another shape's prompt", torch.roll(images, 1, 0), 1.0),
+                                    ("blank (white) prompt", torch.full_like(images, 255), 1.0),
+                                    ("true prompt, guidance 3", images, 3.0)):
+        print(f"   {label:<24} {error(prompt, guidance):.4f}")
+
+    print("2. mean |gate| per block: self-attention, cross-attention, FFN")
+    with torch.no_grad():
+        t = torch.rand(64, generator=torch.Generator().manual_seed(0))
+        c = refiner.dit.time_mlp(timestep_features(t, refiner.dit.time_dim))    # (T, W)
+        for i, block in enumerate(refiner.dit.blocks):
+            gates = block.modulation(F.silu(c)).chunk(9, dim=-1)[2::3]           # 3 × (T, W)
+            print(f"   block {i}: " + "  ".join(f"{float(g.abs().mean()):.3f}" for g in gates))
+
+        tokens = refiner.encode_images(images)                                  # (B, P, D)
+    across = float(tokens.std(0).mean())
+    print(f"3. image tokens: std across images {across:.4f}, overall std {float(tokens.std()):.4f}")
+
+
+if __name__ == "__main__":
+    main()
