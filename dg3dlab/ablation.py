@@ -311,11 +311,12 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
             finished(row, seed, _run_and_store(row, seed, vae, held, progress=progress, **job))
     else:
         # Every latent cache a job reads, made here first: two processes must not build one twice.
-        for fcfg in {_row_flow_config(cfg, r, 0).strategy: _row_flow_config(cfg, r, 0)
-                     for r, _ in todo if r != "coarse"}.values():
-            for split in ("train", "heldout"):
-                encode_pairs(vae, data_root, split, fcfg.strategy, seed=fcfg.match_seed,
-                             progress=progress)
+        # (train_flow's held-out set is its first eval_shapes pairs: that cache, not the whole split.)
+        configs = {c.strategy: c for c in (_row_flow_config(cfg, r, 0) for r, _ in todo if r != "coarse")}
+        for fcfg in configs.values():
+            encode_pairs(vae, data_root, "train", fcfg.strategy, seed=fcfg.match_seed, progress=progress)
+            encode_pairs(vae, data_root, "heldout", fcfg.strategy, seed=fcfg.match_seed,
+                         max_pairs=fcfg.eval_shapes, progress=progress)
         threads = max(1, torch.get_num_threads() // workers)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
                                  initargs=(copy.deepcopy(vae).cpu(), features, inception, threads)) as pool:
