@@ -77,6 +77,9 @@ class AblationConfig:
     improvement: the fixed quality of the efficiency measure, CD ≤ (1 − improvement) · CD(coarse);
                  0 (classroom) asks "when does the refined shape first match the coarse input?",
                  the paper's claim being that the data-dependent flow gets there almost at once
+    pixel_aligned, image_size: the image pathway of every row (image_size 0: the flow preset's).
+                 Classroom: the paper's (cross-attention to a 64² prompt's patch tokens), as the
+                 committed results/ablation-classroom was measured.
     """
 
     flow_preset: str = "classroom"
@@ -95,13 +98,15 @@ class AblationConfig:
     fd_resolution: int = 299
     fd_views: int = 20
     improvement: float = 0.0
+    pixel_aligned: bool = False
+    image_size: int = 64
 
 
 ABLATION_PRESETS = {
     "smoke": AblationConfig(flow_preset="smoke", dit_preset="smoke", steps=12, batch_size=4, warmup=5,
                             eval_shapes=2, resolution=32, n_points=5000, sampler_steps=2,
                             curve_every=6, curve_shapes=1, curve_resolution=24, curve_points=2000,
-                            fd_resolution=64, fd_views=20, improvement=0.1),
+                            fd_resolution=64, fd_views=20, improvement=0.1, image_size=0),
     "classroom": AblationConfig(),
 }
 
@@ -181,7 +186,9 @@ def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution:
 def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
     base = replace(FLOW_TRAIN_PRESETS[cfg.flow_preset], steps=cfg.steps, batch_size=cfg.batch_size,
                    warmup=cfg.warmup, eval_every=cfg.curve_every, checkpoint_every=cfg.curve_every,
-                   eval_shapes=min(8, cfg.eval_shapes), seed=seed)
+                   eval_shapes=min(8, cfg.eval_shapes), seed=seed, pixel_aligned=cfg.pixel_aligned)
+    if cfg.image_size:
+        base = replace(base, image_size=cfg.image_size)
     return variant_config(base, "full" if row == "no-train" else row)
 
 

@@ -76,7 +76,8 @@ def _dit_step_fn(bf16: bool):
     shape = (cfg.batch_size, vae_cfg.n_tokens, vae_cfg.latent_channels)
     batch = {"z0": torch.randn(shape, generator=g), "z1": torch.randn(shape, generator=g),
              "images": torch.randint(0, 255, (cfg.batch_size, cfg.image_size, cfg.image_size, 3),
-                                     generator=g, dtype=torch.uint8)}
+                                     generator=g, dtype=torch.uint8),
+             "anchors": torch.rand(shape[:2] + (3,), generator=g) - 0.5}
     rng = np.random.default_rng(0)
 
     def fwd_bwd():
@@ -219,7 +220,8 @@ def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:
     if refiner.uses_image:
         from .data.pairs import front_image
         image = torch.from_numpy(front_image(unit, 128))[None]
-    traj = sample_latents(refiner, enc.z * refiner.latent_scale, image, settings.steps)
+    traj = sample_latents(refiner, enc.z * refiner.latent_scale, image, settings.steps,
+                          anchors=enc.query_points)
     stages[f"flow ({settings.steps} Euler steps)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     fn = vae.sdf_function(traj.final / refiner.latent_scale, enc.query_points)

@@ -101,7 +101,7 @@ def refine_latent(refiner: Refiner, vae: VecSetVAE, points: np.ndarray, normals:
     images = None if image is None else torch.from_numpy(np.ascontiguousarray(image))[None].to(dev)
     traj = sample_latents(refiner, enc.z * scale, images, settings.steps, settings.guidance,
                           settings.noise_level, settings.sampler, seed=settings.seed,
-                          progress=progress)
+                          progress=progress, anchors=enc.query_points)
     return traj, enc.query_points
 
 

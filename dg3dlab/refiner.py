@@ -10,7 +10,18 @@ Variants are the paper's ablations (Table 2), each a flag of :class:`FlowTrainCo
 ``cross-attn``  noise → fine path; the coarse tokens are given through cross-attention
 ``sort``        Morton-sorted query sets matched by index
 ``ot``          optimal-assignment matching (Hungarian)
+``no-pixel``    the paper's image pathway alone: cross-attention to the patch tokens, no
+                pixel-aligned features (what the classroom ``full`` was until it was measured)
 ==============  ===================================================================================
+
+**Pixel-aligned image features** (``pixel_aligned``, our addition, on in the classroom and smoke
+presets; the paper has none): besides
+cross-attention to the prompt's patch tokens, each token gets the image features sampled where its
+anchor point (the coarse query point it was encoded at) projects into the front view, plus a
+Fourier embedding of that point, added to its input. A from-scratch image encoder trained on a few
+hundred shapes through cross-attention alone learns to ignore the image (measured:
+``scripts/image_prompt_use.py``); telling each token where it sits in the picture removes the
+need to learn that correspondence.
 
 Latents are scaled by one number (1 / std of the training z1) so the flow sees unit-scale
 tokens; the scale is stored in the checkpoint. The VAE is not stored: the checkpoint records
@@ -32,7 +43,9 @@ from .errors import CheckpointError
 from .flow import SAMPLERS, NoiseSchedule, flow_matching_loss, guided, interpolate
 from .latents import LatentPairs, encode_pairs
 from .models.dit import DIT_PRESETS, DiT, DiTConfig
-from .models.image_encoder import PatchImageEncoder
+from .geometry.render import front_camera
+from .models.embedding import FourierEmbedding
+from .models.image_encoder import PatchImageEncoder, project_to_image
 from .models.vae import VecSetVAE
 from .train import TrainingRun, TrainResult
 
@@ -46,6 +59,7 @@ class FlowTrainConfig:
     image:         condition on the front-view prompt image
     noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it)
     cond_dropout:  probability of replacing the image tokens by zeros (for guidance)
+    pixel_aligned: also give each token the image features where its anchor projects (see above)
     """
 
     steps: int = 4000
@@ -62,6 +76,7 @@ class FlowTrainConfig:
     image_size: int = 64
     noise_aug_max: int = 400
     cond_dropout: float = 0.1
+    pixel_aligned: bool = False
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 32
@@ -72,8 +87,10 @@ class FlowTrainConfig:
 
 FLOW_TRAIN_PRESETS: dict[str, FlowTrainConfig] = {
     "smoke": FlowTrainConfig(steps=30, batch_size=4, warmup=5, eval_every=15, checkpoint_every=15,
-                             eval_shapes=2, eval_sampler_steps=2, bf16=False, image_size=32),
-    "classroom": FlowTrainConfig(),
+                             eval_shapes=2, eval_sampler_steps=2, bf16=False, image_size=32,
+                             pixel_aligned=True),
+    # The whole 128² prompt: the details are 1–3 pixels wide at 64².
+    "classroom": FlowTrainConfig(steps=6000, image_size=128, pixel_aligned=True),
     "paper": FlowTrainConfig(steps=200_000, batch_size=256, lr=1e-4, eval_every=5000,
                              checkpoint_every=5000),
 }
@@ -86,6 +103,7 @@ VARIANTS: dict[str, dict] = {
     "cross-attn": {"path": "noise"},
     "sort": {"strategy": "sort"},
     "ot": {"strategy": "ot"},
+    "no-pixel": {"pixel_aligned": False},
 }
 
 
@@ -97,40 +115,85 @@ def variant_config(base: FlowTrainConfig, variant: str) -> FlowTrainConfig:
 
 # ------------------------------------------------------------------ the model
 
+@dataclass
+class ImagePrompt:
+    """What the flow sees of a prompt image: patch tokens for cross-attention (B, P, D) and, for a
+    pixel-aligned refiner, per-token features (B, M, F). All zeros = the unconditional input."""
+
+    tokens: torch.Tensor
+    pixel: torch.Tensor | None = None
+
+    def masked(self, keep: torch.Tensor) -> ImagePrompt:
+        """Rows where ``keep`` (B,) is False become unconditional (condition dropout)."""
+        k = keep.to(self.tokens.dtype)[:, None, None]                              # (B, 1, 1)
+        return ImagePrompt(self.tokens * k, None if self.pixel is None else self.pixel * k)
+
+    def unconditional(self) -> ImagePrompt:
+        return ImagePrompt(torch.zeros_like(self.tokens),
+                           None if self.pixel is None else torch.zeros_like(self.pixel))
+
+
 class Refiner(nn.Module):
     """DiT velocity network + (optional) image encoder + the latent scale."""
 
+    anchor_frequencies = 4   # Fourier embedding of a token's anchor point (pixel-aligned only)
+
     def __init__(self, dit_config: DiTConfig, image: bool = True, image_size: int = 64,
-                 path: str = "data"):
+                 path: str = "data", pixel_aligned: bool = False):
         super().__init__()
         if path not in ("data", "noise"):
             raise ValueError(f"path must be 'data' or 'noise', got {path!r}")
+        self.pixel_aligned = bool(pixel_aligned and image)
+        self.anchor_embedding = FourierEmbedding(self.anchor_frequencies)
+        image_encoder = PatchImageEncoder(dit_config.image_dim, image_size) if image else None
+        token_dim = (image_encoder.pixel_dim + self.anchor_embedding.out_dim
+                     if self.pixel_aligned else 0)
         dit_config = replace(dit_config, image_dim=dit_config.image_dim if image else 0,
-                             coarse_condition=path == "noise")
+                             coarse_condition=path == "noise", token_feature_dim=token_dim)
         self.path = path
         self.dit = DiT(dit_config)
-        self.image_encoder = (PatchImageEncoder(dit_config.image_dim, image_size)
-                              if image else None)
+        self.image_encoder = image_encoder
+        self.camera = front_camera()   # the prompt's camera (pairs.front_image)
         self.register_buffer("latent_scale", torch.ones(()))
 
     @property
     def uses_image(self) -> bool:
         return self.image_encoder is not None
 
-    def encode_images(self, images: torch.Tensor | None) -> torch.Tensor | None:
-        """(B, H, W, 3) uint8 → (B, P, D) image tokens (None without an image encoder)."""
+    def encode_images(self, images: torch.Tensor | None,
+                      anchors: torch.Tensor | None = None) -> ImagePrompt | None:
+        """(B, H, W, 3) uint8 prompts (+ the tokens' anchor points (B, M, 3), unit box, needed when
+        pixel-aligned) → :class:`ImagePrompt` (None without an image encoder or images)."""
         if self.image_encoder is None or images is None:
             return None
-        return self.image_encoder(images)
+        maps = self.image_encoder.feature_maps(images)
+        tokens = self.image_encoder.tokens(maps)                                   # (B, P, D)
+        if not self.pixel_aligned:
+            return ImagePrompt(tokens)
+        if anchors is None:
+            raise ValueError("a pixel-aligned refiner needs the tokens' anchor points")
+        anchors = anchors.to(tokens.dtype).expand(len(tokens), -1, -1)             # (B, M, 3)
+        uv = project_to_image(anchors, self.camera)                                # (B, M, 2)
+        pixel = torch.cat([self.image_encoder.pixel_features(maps, uv),
+                           self.anchor_embedding(anchors)], dim=-1)                # (B, M, F)
+        return ImagePrompt(tokens, pixel)
 
-    def velocity(self, z: torch.Tensor, t: torch.Tensor, image_tokens: torch.Tensor | None,
+    def velocity(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
                  coarse: torch.Tensor | None, guidance: float = 1.0) -> torch.Tensor:
-        """v(z, t) on scaled latents (B, M, C); ``guidance`` ≠ 1 applies classifier-free guidance."""
+        """v(z, t) on scaled latents (B, M, C); ``guidance`` ≠ 1 applies classifier-free guidance.
+        ``prompt``: from :meth:`encode_images` (a bare (B, P, D) tensor is read as patch tokens)."""
+        if isinstance(prompt, torch.Tensor):
+            prompt = ImagePrompt(prompt)
         coarse_tokens = coarse if self.path == "noise" else None
-        v = self.dit(z, t, image_tokens, coarse_tokens)                           # (B, M, C)
-        if guidance != 1.0 and image_tokens is not None:
-            v_uncond = self.dit(z, t, torch.zeros_like(image_tokens), coarse_tokens)  # (B, M, C)
-            v = guided(v, v_uncond, guidance)
+
+        def dit(p: ImagePrompt | None) -> torch.Tensor:
+            if p is None:
+                return self.dit(z, t, None, coarse_tokens)                        # (B, M, C)
+            return self.dit(z, t, p.tokens, coarse_tokens, p.pixel)                # (B, M, C)
+
+        v = dit(prompt)                                                            # (B, M, C)
+        if guidance != 1.0 and prompt is not None:
+            v = guided(v, dit(prompt.unconditional()), guidance)                   # (B, M, C)
         return v
 
     def source(self, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
@@ -150,7 +213,8 @@ def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_chan
                   n_tokens: int) -> Refiner:
     dit_config = DIT_PRESETS[dit_preset] if isinstance(dit_preset, str) else dit_preset
     dit_config = replace(dit_config, latent_channels=latent_channels, n_tokens=n_tokens)
-    return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path)
+    return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
+                   pixel_aligned=cfg.pixel_aligned)
 
 
 # ------------------------------------------------------------------ training
@@ -158,7 +222,8 @@ def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_chan
 def _batch(lp: LatentPairs, idx: np.ndarray, scale: float, device) -> dict[str, torch.Tensor]:
     return {"z0": torch.from_numpy(lp.z0[idx]).to(device) * scale,
             "z1": torch.from_numpy(lp.z1[idx]).to(device) * scale,
-            "images": torch.from_numpy(lp.images[idx]).to(device)}
+            "images": torch.from_numpy(lp.images[idx]).to(device),
+            "anchors": torch.from_numpy(lp.coarse_queries[idx]).to(device)}
 
 
 def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
@@ -171,23 +236,24 @@ def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConf
     src = model.source(z0, level, gen)                                           # (B, M, C)
     t = torch.from_numpy(keep_local(rng.random(b))).to(z0.device, z0.dtype)      # (B,)
     z_t, target = interpolate(src, z1, t)                                        # (B, M, C) × 2
-    tokens = model.encode_images(batch["images"]) if model.uses_image else None  # (B, P, D)
-    if tokens is not None and cfg.cond_dropout:
-        keep = torch.from_numpy(keep_local(rng.random(b)) >= cfg.cond_dropout).to(tokens.device)
-        tokens = tokens * keep[:, None, None].to(tokens.dtype)                   # zeros = unconditional
-    v = model.velocity(z_t, t, tokens, z0)                                       # (B, M, C)
+    prompt = model.encode_images(batch["images"], batch.get("anchors"))         # or None
+    if prompt is not None and cfg.cond_dropout:
+        keep = torch.from_numpy(keep_local(rng.random(b)) >= cfg.cond_dropout).to(z0.device)
+        prompt = prompt.masked(keep)                                             # zeros = unconditional
+    v = model.velocity(z_t, t, prompt, z0)                                       # (B, M, C)
     return flow_matching_loss(v, target)
 
 
 @torch.no_grad()
 def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None, steps: int,
                    guidance: float = 1.0, noise_level: int = 0, sampler: str = "euler",
-                   seed: int = 0, progress: bool = False):
-    """Scaled coarse latents (B, M, C) → the flow's trajectory (:class:`dg3dlab.flow.Trajectory`)."""
+                   seed: int = 0, progress: bool = False, anchors: torch.Tensor | None = None):
+    """Scaled coarse latents (B, M, C) (+ their anchor points (B, M, 3), needed by a
+    pixel-aligned refiner) → the flow's trajectory (:class:`dg3dlab.flow.Trajectory`)."""
     gen = torch.Generator(device=z0.device).manual_seed(seed)
-    tokens = model.encode_images(images)
+    prompt = model.encode_images(images, anchors)
     start = model.source(z0, noise_level, gen)
-    return SAMPLERS[sampler](lambda z, t: model.velocity(z, t, tokens, z0, guidance), start, steps,
+    return SAMPLERS[sampler](lambda z, t: model.velocity(z, t, prompt, z0, guidance), start, steps,
                              progress=progress)
 
 
@@ -198,7 +264,7 @@ def latent_eval(model: Refiner, lp: LatentPairs, cfg: FlowTrainConfig, device) -
     n = min(cfg.eval_shapes, len(lp))
     batch = _batch(lp, np.arange(n), float(model.latent_scale), device)
     traj = sample_latents(model, batch["z0"], batch["images"], cfg.eval_sampler_steps,
-                          seed=cfg.seed)
+                          seed=cfg.seed, anchors=batch["anchors"])
     refined = float((traj.final - batch["z1"]).pow(2).mean())
     coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
     model.train()
@@ -265,6 +331,7 @@ def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None
     if vae is not None and weights_digest(vae) != payload["vae_sha256"]:
         raise CheckpointError(f"{path}: this refiner was trained on another VAE "
                               f"(sha256 {payload['vae_sha256'][:12]}…, given {weights_digest(vae)[:12]}…)")
-    model = Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path).to(device)
+    model = Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
+                    pixel_aligned=cfg.pixel_aligned).to(device)
     load_state_strict(model, payload["model"], path)
     return model.eval(), payload

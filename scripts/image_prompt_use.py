@@ -39,7 +39,8 @@ def main() -> None:
     coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
 
     def error(prompt, guidance=1.0) -> float:
-        z = sample_latents(refiner, batch["z0"], prompt, 10, guidance=guidance, seed=0).final
+        z = sample_latents(refiner, batch["z0"], prompt, 10, guidance=guidance, seed=0,
+                           anchors=batch["anchors"]).final
         return float((z - batch["z1"]).pow(2).mean()) / coarse
 
     print(f"1. refined latent error / coarse latent error, {len(lp)} held-out pairs")
@@ -57,9 +58,11 @@ def main() -> None:
             gates = block.modulation(F.silu(c)).chunk(9, dim=-1)[2::3]           # 3 × (T, W)
             print(f"   block {i}: " + "  ".join(f"{float(g.abs().mean()):.3f}" for g in gates))
 
-        tokens = refiner.encode_images(images)                                  # (B, P, D)
-    across = float(tokens.std(0).mean())
-    print(f"3. image tokens: std across images {across:.4f}, overall std {float(tokens.std()):.4f}")
+        prompt = refiner.encode_images(images, batch["anchors"])
+    for label, x in (("patch tokens", prompt.tokens), ("pixel-aligned token features", prompt.pixel)):
+        if x is not None:   # (B, P, D) / (B, M, F)
+            print(f"3. {label}: std across images {float(x.std(0).mean()):.4f}, "
+                  f"overall std {float(x.std()):.4f}")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,15 @@
 """The DiT velocity network and the image-prompt encoders."""
 
+import numpy as np
 import pytest
 import torch
 
 from dg3dlab.errors import CheckpointError
 from dg3dlab.flow import euler
 from dg3dlab.models.dit import DiT, build_dit, timestep_features
-from dg3dlab.models.image_encoder import DinoV2Encoder, PatchImageEncoder, load_dinov2
+from dg3dlab.geometry.render import Camera, front_camera
+from dg3dlab.models.image_encoder import (DinoV2Encoder, PatchImageEncoder, load_dinov2,
+                                          project_to_image)
 
 
 @pytest.fixture()
@@ -119,3 +122,40 @@ def test_dinov2_loader_errors(tmp_path):
     torch.save({"weight": torch.zeros(2)}, other)
     with pytest.raises(CheckpointError, match="not a DINOv2 state dict"):
         load_dinov2(other)
+
+
+@pytest.mark.parametrize("camera", [
+    front_camera(resolution=128),
+    Camera(position=(1.0, 0.7, 1.5), resolution=77),
+    Camera(position=(0.4, -1.1, 1.2), projection="orthographic", ortho_extent=1.3, resolution=50),
+])
+def test_project_to_image_matches_the_renderers_camera(camera):
+    """Normalised grid coordinates = (2·pixel + 1) / S − 1 of Camera.project, for any camera."""
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (40, 3))
+    uv, _ = camera.project(points)
+    expected = (2 * uv + 1) / camera.resolution - 1
+    got = project_to_image(torch.from_numpy(points)[None], camera)[0].numpy()
+    np.testing.assert_allclose(got, expected, atol=1e-12)
+
+
+def test_points_behind_the_camera_fall_outside_the_image():
+    camera = front_camera()
+    uv = project_to_image(torch.tensor([[[0.1, 0.1, 3.0]]]), camera)       # camera sits at z = 2
+    assert float(uv.abs().min()) > 1
+
+
+def test_pixel_features_read_the_pixel_a_point_lands_on():
+    """At a pixel centre, bilinear sampling returns exactly that pixel's value; outside: zeros."""
+    encoder = PatchImageEncoder(dim=16, image_size=32)
+    image = torch.full((1, 32, 32, 3), 255, dtype=torch.uint8)
+    image[0, 5, 20] = torch.tensor([0, 51, 102], dtype=torch.uint8)       # row 5, column 20
+    maps = encoder.feature_maps(image)
+    centre = lambda col, row: [(2 * col + 1) / 32 - 1, (2 * row + 1) / 32 - 1]  # noqa: E731
+    uv = torch.tensor([[centre(20, 5), centre(3, 3), [1.5, 0.0]]])          # (1, 3, 2)
+    feats = encoder.pixel_features(maps, uv)                              # (1, 3, pixel_dim)
+    assert feats.shape == (1, 3, encoder.pixel_dim)
+    rgb = feats[0, :, :3]
+    torch.testing.assert_close(rgb[0], torch.tensor([0.0, 0.2, 0.4]) * 2 - 1)
+    torch.testing.assert_close(rgb[1], torch.ones(3))                     # white background
+    assert float(feats[0, 2].abs().max()) == 0.0                          # outside the frame
+    assert feats[0, 0, 3:].sub(feats[0, 1, 3:]).abs().max() > 0           # conv maps differ too

@@ -105,6 +105,7 @@ def test_every_variant_trains(variant, smoke_vae, smoke_pairs, tmp_path):
     assert payload["variant"] == variant
     assert refiner.uses_image == (variant != "no-image")
     assert refiner.path == ("noise" if variant == "cross-attn" else "data")
+    assert refiner.pixel_aligned == (variant not in ("no-pixel", "no-image"))
     assert np.isfinite(result.history[-1]["train_loss"])
 
 
@@ -231,3 +232,32 @@ def test_refined_mesh_is_identical_for_the_same_seed(flow, smoke_vae):
     c = refine_mesh(refiner, smoke_vae[0], mesh, settings=replace(settings, seed=8))
     assert (a.refined.vertices.shape != c.refined.vertices.shape
             or not np.array_equal(a.refined.vertices, c.refined.vertices))
+
+
+def test_pixel_aligned_prompt_reads_the_image_where_each_token_sits():
+    """Token features come from where the token's anchor projects: repainting the picture around
+    one anchor changes that token's features and not those of a token across the frame."""
+    from dg3dlab.geometry.render import front_camera
+    from dg3dlab.models.dit import DIT_PRESETS
+    from dg3dlab.models.image_encoder import project_to_image
+    from dg3dlab.refiner import Refiner
+
+    torch.manual_seed(0)
+    refiner = Refiner(DIT_PRESETS["smoke"], image=True, image_size=64, pixel_aligned=True)
+    anchors = torch.tensor([[[-0.35, 0.35, 0.3], [0.35, -0.35, 0.3]]])    # top-left, bottom-right
+    image = torch.full((1, 64, 64, 3), 255, dtype=torch.uint8)
+    prompt = refiner.encode_images(image, anchors)
+    assert prompt.pixel.shape == (1, 2, refiner.dit.config.token_feature_dim)
+    uv = project_to_image(anchors, front_camera())[0]
+    col, row = ((uv[0] + 1) * 32).long().tolist()                          # token 0's pixel
+    painted = image.clone()
+    painted[0, row - 2:row + 3, col - 2:col + 3] = 0
+    changed = refiner.encode_images(painted, anchors)
+    assert float((changed.pixel[0, 0] - prompt.pixel[0, 0]).abs().max()) > 0.1
+    torch.testing.assert_close(changed.pixel[0, 1], prompt.pixel[0, 1])
+    with pytest.raises(ValueError, match="anchor"):
+        refiner.encode_images(image)
+    dropped = prompt.masked(torch.tensor([False]))
+    assert float(dropped.tokens.abs().max()) == 0 and float(dropped.pixel.abs().max()) == 0
+    uncond = prompt.unconditional()
+    assert float(uncond.pixel.abs().max()) == 0 and uncond.tokens.shape == prompt.tokens.shape

@@ -11,6 +11,10 @@ Read top to bottom:
    sampler returns its starting point — the coarse latent for the data-dependent path.
 4. **Out.** adaLN (shift, scale) → Linear → v (B, M, C).
 
+Per-token condition (optional, ``token_features``): the image features where token i's anchor
+point projects into the prompt image (pixel-aligned, our addition for small data — see
+:mod:`dg3dlab.refiner`), added to the token input.
+
 Conditions (``context``): image-prompt tokens (B, P, D_img) and/or the coarse latent tokens
 (B, M, C) for the noise → fine ablation; each has its own projection to W, then they are
 concatenated along the token axis. A missing or dropped condition is a zero tensor (the release's
@@ -40,6 +44,8 @@ class DiTConfig:
     coarse_condition: bool = False  # the noise → fine ablation: coarse tokens by cross-attention
     token_positions: bool = False   # add a learned embedding of the token index (off: as the release)
     n_tokens: int = 256             # only used when token_positions
+    token_feature_dim: int = 0      # per-token condition added to the token input (pixel-aligned
+                                    # image features; 0: none)
 
 
 DIT_PRESETS: dict[str, DiTConfig] = {
@@ -107,6 +113,8 @@ class DiT(nn.Module):
         self.positions = (nn.Parameter(torch.zeros(1, config.n_tokens, w))
                           if config.token_positions else None)
         self.image_in = nn.Linear(config.image_dim, w) if config.image_dim else None
+        self.token_feature_in = (nn.Linear(config.token_feature_dim, w)
+                                 if config.token_feature_dim else None)
         self.coarse_in = nn.Linear(config.latent_channels, w) if config.coarse_condition else None
         cross = self.image_in is not None or self.coarse_in is not None
         self.blocks = nn.ModuleList(DiTBlock(w, config.heads, config.mlp_ratio, cross)
@@ -131,10 +139,14 @@ class DiT(nn.Module):
         return torch.cat(parts, dim=1) if parts else None
 
     def forward(self, z_t: torch.Tensor, t: torch.Tensor, image_tokens: torch.Tensor | None = None,
-                coarse_tokens: torch.Tensor | None = None) -> torch.Tensor:
-        """z_t (B, M, C), t (B,), image tokens (B, P, D), coarse tokens (B, M, C) → v (B, M, C)."""
+                coarse_tokens: torch.Tensor | None = None,
+                token_features: torch.Tensor | None = None) -> torch.Tensor:
+        """z_t (B, M, C), t (B,), image tokens (B, P, D), coarse tokens (B, M, C), per-token
+        features (B, M, F) → v (B, M, C)."""
         c = self.time_mlp(timestep_features(t, self.time_dim).to(z_t.dtype))  # (B, W)
         x = self.token_in(z_t)                                            # (B, M, W)
+        if self.token_feature_in is not None and token_features is not None:
+            x = x + self.token_feature_in(token_features)                 # (B, M, W)
         if self.positions is not None:
             x = x + self.positions[:, : x.shape[1]]                       # (B, M, W)
         context = self.condition_tokens(image_tokens, coarse_tokens)      # (B, P', W) or None

@@ -47,11 +47,54 @@ class PatchImageEncoder(nn.Module):
         nn.init.normal_(self.positions, std=0.02)
         self.norm = nn.LayerNorm(dim)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    @property
+    def pixel_dim(self) -> int:
+        """Width of :meth:`pixel_features`: the image and every convolution's output, stacked."""
+        return 3 + 32 + 64 + self.dim
+
+    def feature_maps(self, images: torch.Tensor) -> list[torch.Tensor]:
+        """The image and each convolution's output: (B, 3, S, S), (B, 32, S/2, S/2),
+        (B, 64, S/4, S/4), (B, D, S/8, S/8)."""
         x = to_float_image(images, self.image_size) * 2 - 1               # (B, 3, S, S)
-        x = self.convs(x)                                                 # (B, D, S/8, S/8)
-        x = x.flatten(2).transpose(1, 2) + self.positions                 # (B, P, D)
+        maps = [x]
+        for layer in self.convs:
+            x = layer(x)
+            if isinstance(layer, nn.Conv2d):
+                maps.append(x)
+        return maps
+
+    def tokens(self, maps: list[torch.Tensor]) -> torch.Tensor:
+        """Patch tokens for cross-attention from :meth:`feature_maps` → (B, P, D)."""
+        x = maps[-1].flatten(2).transpose(1, 2) + self.positions         # (B, P, D)
         return self.norm(x)                                               # (B, P, D)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.tokens(self.feature_maps(images))                     # (B, P, D)
+
+    @staticmethod
+    def pixel_features(maps: list[torch.Tensor], uv: torch.Tensor) -> torch.Tensor:
+        """Every map sampled (bilinear) where the points project: uv (B, M, 2) in grid_sample's
+        [-1, 1] convention (x right, y down) → (B, M, pixel_dim). Outside the frame: zeros."""
+        grid = uv[:, :, None, :].to(maps[0].dtype)                        # (B, M, 1, 2)
+        parts = [F.grid_sample(m, grid, mode="bilinear", padding_mode="zeros",
+                               align_corners=False)[..., 0] for m in maps]  # k × (B, C_k, M)
+        return torch.cat(parts, dim=1).transpose(1, 2)                    # (B, M, pixel_dim)
+
+
+def project_to_image(points: torch.Tensor, camera) -> torch.Tensor:
+    """World points (B, M, 3) → where they fall in ``camera``'s image, (B, M, 2) in
+    ``F.grid_sample``'s normalised coordinates (−1 / +1 = the outer edges of the first / last
+    pixel; x = column, y = row). Same geometry as :meth:`dg3dlab.geometry.render.Camera.project`,
+    independent of the image's resolution. Points behind the camera map outside the frame."""
+    rotation = torch.as_tensor(camera.rotation(), dtype=points.dtype, device=points.device)
+    position = torch.as_tensor(camera.position, dtype=points.dtype, device=points.device)
+    p = (points - position) @ rotation.T                                  # (B, M, 3) camera frame
+    if camera.projection == "perspective":
+        half = camera.focal_px() / camera.resolution                      # f / S
+        depth = p[..., 2:].clamp_min(1e-6)
+        uv = 2 * half * p[..., :2] / depth                                # (B, M, 2)
+        return torch.where(p[..., 2:] > 0, uv, torch.full_like(uv, 2.0))  # behind: outside
+    return 2 * p[..., :2] / camera.ortho_extent                           # (B, M, 2)
 
 
 # ------------------------------------------------------------------ DINOv2 (frozen, local weights)
