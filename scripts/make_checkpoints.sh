@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Rebuild the shipped classroom checkpoints as they were made (about 3 h on 2 CPU cores without native bf16):
+# Rebuild the shipped classroom checkpoints as they were made (about 3.5 h on 2 CPU cores without native bf16):
 #   pairs → VAE (8000 steps, then fine-tuned 3000 with --init) → held-out VAE metrics → refiner (variant
 #   full) → held-out refiner metrics. (The first VAE run saw 359 of the pairs because of a since-fixed bug;
 #   rerun here it sees all 714, so its numbers will differ slightly.)

@@ -246,13 +246,15 @@ def test_pixel_aligned_prompt_reads_the_image_where_each_token_sits():
     refiner = Refiner(DIT_PRESETS["smoke"], image=True, image_size=64, pixel_aligned=True)
     anchors = torch.tensor([[[-0.35, 0.35, 0.3], [0.35, -0.35, 0.3]]])    # top-left, bottom-right
     image = torch.full((1, 64, 64, 3), 255, dtype=torch.uint8)
-    prompt = refiner.encode_images(image, anchors)
+    with torch.no_grad():
+        prompt = refiner.encode_images(image, anchors)
     assert prompt.pixel.shape == (1, 2, refiner.dit.config.token_feature_dim)
     uv = project_to_image(anchors, front_camera())[0]
     col, row = ((uv[0] + 1) * 32).long().tolist()                          # token 0's pixel
     painted = image.clone()
     painted[0, row - 2:row + 3, col - 2:col + 3] = 0
-    changed = refiner.encode_images(painted, anchors)
+    with torch.no_grad():
+        changed = refiner.encode_images(painted, anchors)
     assert float((changed.pixel[0, 0] - prompt.pixel[0, 0]).abs().max()) > 0.1
     torch.testing.assert_close(changed.pixel[0, 1], prompt.pixel[0, 1])
     with pytest.raises(ValueError, match="anchor"):
