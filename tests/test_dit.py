@@ -149,10 +149,10 @@ def test_pixel_features_read_the_pixel_a_point_lands_on():
     encoder = PatchImageEncoder(dim=16, image_size=32)
     image = torch.full((1, 32, 32, 3), 255, dtype=torch.uint8)
     image[0, 5, 20] = torch.tensor([0, 51, 102], dtype=torch.uint8)       # row 5, column 20
-    maps = encoder.feature_maps(image)
     centre = lambda col, row: [(2 * col + 1) / 32 - 1, (2 * row + 1) / 32 - 1]  # noqa: E731
     uv = torch.tensor([[centre(20, 5), centre(3, 3), [1.5, 0.0]]])          # (1, 3, 2)
-    feats = encoder.pixel_features(maps, uv)                              # (1, 3, pixel_dim)
+    with torch.no_grad():
+        feats = encoder.pixel_features(encoder.feature_maps(image), uv)  # (1, 3, pixel_dim)
     assert feats.shape == (1, 3, encoder.pixel_dim)
     rgb = feats[0, :, :3]
     torch.testing.assert_close(rgb[0], torch.tensor([0.0, 0.2, 0.4]) * 2 - 1)
