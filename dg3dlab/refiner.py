@@ -41,9 +41,9 @@ from .checkpoint import load_checkpoint, load_state_strict, weights_digest
 from .distributed import global_size, is_main_process, keep_local, main_process_first, randn_local
 from .errors import CheckpointError
 from .flow import SAMPLERS, NoiseSchedule, flow_matching_loss, guided, interpolate
+from .geometry.render import front_camera
 from .latents import LatentPairs, encode_pairs
 from .models.dit import DIT_PRESETS, DiT, DiTConfig
-from .geometry.render import front_camera
 from .models.embedding import FourierEmbedding
 from .models.image_encoder import PatchImageEncoder, project_to_image
 from .models.vae import VecSetVAE
