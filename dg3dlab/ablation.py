@@ -55,7 +55,8 @@ from .latents import encode_pairs
 from .metrics import Reference, point_metrics
 from .models.vae import VecSetVAE
 from .refine import RefineSettings, refine_latent
-from .refiner import FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, train_flow, variant_config
+from .refiner import (FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, set_scales, train_flow,
+                      variant_config)
 
 ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
@@ -80,6 +81,7 @@ class AblationConfig:
     pixel_aligned, image_size: the image pathway of every row (image_size 0: the flow preset's).
                  Classroom: the paper's (cross-attention to a 64² prompt's patch tokens), as the
                  committed results/ablation-classroom was measured.
+    transport_anchors: the flow state of every row (classroom: the paper's, tokens only).
     """
 
     flow_preset: str = "classroom"
@@ -99,6 +101,7 @@ class AblationConfig:
     fd_views: int = 20
     improvement: float = 0.0
     pixel_aligned: bool = False
+    transport_anchors: bool = False
     image_size: int = 64
 
 
@@ -175,8 +178,8 @@ def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution:
     image = pair.image if refiner.uses_image else None
     traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, settings)
     try:
-        return decode_mesh(vae, traj.final / refiner.latent_scale, resolution, anchors,
-                           settings.narrow_band)
+        z, at = refiner.from_state(traj.final, anchors)
+        return decode_mesh(vae, z, resolution, at, settings.narrow_band)
     except EmptySurfaceError:
         return None
 
@@ -186,7 +189,8 @@ def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution:
 def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
     base = replace(FLOW_TRAIN_PRESETS[cfg.flow_preset], steps=cfg.steps, batch_size=cfg.batch_size,
                    warmup=cfg.warmup, eval_every=cfg.curve_every, checkpoint_every=cfg.curve_every,
-                   eval_shapes=min(8, cfg.eval_shapes), seed=seed, pixel_aligned=cfg.pixel_aligned)
+                   eval_shapes=min(8, cfg.eval_shapes), seed=seed, pixel_aligned=cfg.pixel_aligned,
+                   transport_anchors=cfg.transport_anchors)
     if cfg.image_size:
         base = replace(base, image_size=cfg.image_size)
     return variant_config(base, "full" if row == "no-train" else row)
@@ -227,7 +231,7 @@ def untrained_refiner(cfg: AblationConfig, fcfg, vae: VecSetVAE, data_root, devi
     torch.manual_seed(fcfg.seed)
     refiner = build_refiner(cfg.dit_preset, fcfg, vae.config.latent_channels,
                             vae.config.n_tokens).to(device)
-    refiner.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
+    set_scales(refiner, train_lp)
     return refiner.eval()
 
 

@@ -73,7 +73,7 @@ def _dit_step_fn(bf16: bool):
     model = build_refiner("classroom", cfg, vae_cfg.latent_channels, vae_cfg.n_tokens)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     g = torch.Generator().manual_seed(0)
-    shape = (cfg.batch_size, vae_cfg.n_tokens, vae_cfg.latent_channels)
+    shape = (cfg.batch_size, vae_cfg.n_tokens, model.dit.config.latent_channels)   # the flow state
     batch = {"z0": torch.randn(shape, generator=g), "z1": torch.randn(shape, generator=g),
              "images": torch.randint(0, 255, (cfg.batch_size, cfg.image_size, cfg.image_size, 3),
                                      generator=g, dtype=torch.uint8),
@@ -220,11 +220,11 @@ def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:
     if refiner.uses_image:
         from .data.pairs import front_image
         image = torch.from_numpy(front_image(unit, 128))[None]
-    traj = sample_latents(refiner, enc.z * refiner.latent_scale, image, settings.steps,
+    traj = sample_latents(refiner, refiner.to_state(enc.z), image, settings.steps,
                           anchors=enc.query_points)
     stages[f"flow ({settings.steps} Euler steps)"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fn = vae.sdf_function(traj.final / refiner.latent_scale, enc.query_points)
+    fn = vae.sdf_function(*refiner.from_state(traj.final, enc.query_points))
     values, _ = evaluate_grid_narrow_band(fn, 64, band=settings.narrow_band)
     stages["decode 64^3 (narrow band)"] = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -52,11 +52,12 @@ class RefineResult:
     refined: trimesh.Trimesh          # in the input's frame and scale
     refined_unit: trimesh.Trimesh     # in the unit box
     input_unit: trimesh.Trimesh       # the normalised input
-    trajectory: Trajectory            # scaled latents (K+1, 1, M, C)
-    query_points: np.ndarray          # (M, 3) the tokens' anchors (unit box)
+    trajectory: Trajectory            # flow states (K+1, 1, M, C[+3]) (Refiner.to_state)
+    query_points: np.ndarray          # (M, 3) the tokens' coarse anchors (unit box)
     image: np.ndarray | None          # the prompt used (H, W, 3) uint8
     image_source: str                 # "given", "rendered from the input" or "none"
     seconds: dict = field(default_factory=dict)
+    refined_query_points: np.ndarray | None = None   # (M, 3) where the refined tokens were decoded
 
 
 def load_image(path) -> np.ndarray:
@@ -94,12 +95,12 @@ def prompt_image(refiner: Refiner, mesh_unit: trimesh.Trimesh, image: np.ndarray
 def refine_latent(refiner: Refiner, vae: VecSetVAE, points: np.ndarray, normals: np.ndarray,
                   image: np.ndarray | None, settings: RefineSettings = RefineSettings(),
                   progress: bool = False) -> tuple[Trajectory, torch.Tensor]:
-    """Unit-box surface samples (N, 3) + normals → (trajectory of scaled latents, anchors (1, M, 3))."""
+    """Unit-box surface samples (N, 3) + normals → (trajectory of flow states, coarse anchors
+    (1, M, 3)); ``refiner.from_state(state, anchors)`` gives a state's latent and its anchors."""
     dev = next(vae.parameters()).device
     enc = encode_surface(vae, points, normals, seed=settings.seed)
-    scale = refiner.latent_scale
     images = None if image is None else torch.from_numpy(np.ascontiguousarray(image))[None].to(dev)
-    traj = sample_latents(refiner, enc.z * scale, images, settings.steps, settings.guidance,
+    traj = sample_latents(refiner, refiner.to_state(enc.z), images, settings.steps, settings.guidance,
                           settings.noise_level, settings.sampler, seed=settings.seed,
                           progress=progress, anchors=enc.query_points)
     return traj, enc.query_points
@@ -120,11 +121,11 @@ def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
                                   progress)
     seconds["flow"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    z = traj.final / refiner.latent_scale
-    refined_unit = decode_mesh(vae, z, settings.resolution, anchors, settings.narrow_band)
+    z, moved = refiner.from_state(traj.final, anchors)
+    refined_unit = decode_mesh(vae, z, settings.resolution, moved, settings.narrow_band)
     seconds["decode"] = time.perf_counter() - t0
     return RefineResult(norm.inverse_mesh(refined_unit), refined_unit, unit, traj,
-                        anchors[0].cpu().numpy(), img, source, seconds)
+                        anchors[0].cpu().numpy(), img, source, seconds, moved[0].cpu().numpy())
 
 
 # ------------------------------------------------------------------ held-out evaluation
@@ -177,10 +178,10 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str = "hel
         s = replace(settings, seed=pair.index)
         traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, s)
         meshes = {}
-        for name, z in (("refined", traj.final), ("vae_coarse", traj.states[0])):
+        for name, state in (("refined", traj.final), ("vae_coarse", traj.states[0])):
             try:
-                meshes[name] = decode_mesh(vae, z / refiner.latent_scale, s.resolution, anchors,
-                                           s.narrow_band)
+                z, at = refiner.from_state(state, anchors)
+                meshes[name] = decode_mesh(vae, z, s.resolution, at, s.narrow_band)
             except EmptySurfaceError:
                 meshes[name] = None
                 failures += 1

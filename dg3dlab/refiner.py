@@ -12,6 +12,7 @@ Variants are the paper's ablations (Table 2), each a flag of :class:`FlowTrainCo
 ``ot``          optimal-assignment matching (Hungarian)
 ``no-pixel``    the paper's image pathway alone: cross-attention to the patch tokens, no
                 pixel-aligned features (what the classroom ``full`` was until it was measured)
+``fixed-anchors``  the paper's state: tokens only, decoded at the coarse query points
 ==============  ===================================================================================
 
 **Pixel-aligned image features** (``pixel_aligned``, our addition, on in the classroom and smoke
@@ -22,6 +23,14 @@ Fourier embedding of that point, added to its input. A from-scratch image encode
 hundred shapes through cross-attention alone learns to ignore the image (measured:
 ``scripts/image_prompt_use.py``); telling each token where it sits in the picture removes the
 need to learn that correspondence.
+
+**Anchor transport** (``transport_anchors``, our addition, on in the classroom and smoke presets):
+the local VAE decoder reads each token at its anchor, and z1 was encoded at the *fine* query
+point while a refined latent is decoded at the *coarse* one (matched ``nn``: the nearest coarse
+point, ~0.017 away). Decoding the true z1 at the coarse anchors already costs a quarter of the
+gain (``scripts/anchor_ceiling.py``). With this switch the flow's state carries, per token, three
+more channels: the anchor's offset from its coarse query point (0 at t = 0, fine − coarse at
+t = 1), and the refined latent is decoded at the moved anchors (:meth:`Refiner.from_state`).
 
 Latents are scaled by one number (1 / std of the training z1) so the flow sees unit-scale
 tokens; the scale is stored in the checkpoint. The VAE is not stored: the checkpoint records
@@ -60,6 +69,7 @@ class FlowTrainConfig:
     noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it)
     cond_dropout:  probability of replacing the image tokens by zeros (for guidance)
     pixel_aligned: also give each token the image features where its anchor projects (see above)
+    transport_anchors: the flow also moves each token's anchor, coarse → fine query point (see above)
     """
 
     steps: int = 4000
@@ -77,6 +87,7 @@ class FlowTrainConfig:
     noise_aug_max: int = 400
     cond_dropout: float = 0.1
     pixel_aligned: bool = False
+    transport_anchors: bool = False
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 32
@@ -88,9 +99,10 @@ class FlowTrainConfig:
 FLOW_TRAIN_PRESETS: dict[str, FlowTrainConfig] = {
     "smoke": FlowTrainConfig(steps=30, batch_size=4, warmup=5, eval_every=15, checkpoint_every=15,
                              eval_shapes=2, eval_sampler_steps=2, bf16=False, image_size=32,
-                             pixel_aligned=True),
+                             pixel_aligned=True, transport_anchors=True),
     # The whole 128² prompt: the details are 1–3 pixels wide at 64².
-    "classroom": FlowTrainConfig(steps=6000, image_size=128, pixel_aligned=True),
+    "classroom": FlowTrainConfig(steps=6000, image_size=128, pixel_aligned=True,
+                                 transport_anchors=True),
     "paper": FlowTrainConfig(steps=200_000, batch_size=256, lr=1e-4, eval_every=5000,
                              checkpoint_every=5000),
 }
@@ -104,6 +116,7 @@ VARIANTS: dict[str, dict] = {
     "sort": {"strategy": "sort"},
     "ot": {"strategy": "ot"},
     "no-pixel": {"pixel_aligned": False},
+    "fixed-anchors": {"transport_anchors": False},
 }
 
 
@@ -134,13 +147,19 @@ class ImagePrompt:
 
 
 class Refiner(nn.Module):
-    """DiT velocity network + (optional) image encoder + the latent scale."""
+    """DiT velocity network + (optional) image encoder + the latent (and anchor-offset) scale.
+
+    The flow's *state* is the scaled latent (B, M, C), or with ``transport_anchors`` the scaled
+    latent and the scaled anchor offsets (B, M, C + 3); :meth:`to_state` / :meth:`from_state`
+    convert. ``dit_config.latent_channels`` is the VAE's C."""
 
     anchor_frequencies = 4   # Fourier embedding of a token's anchor point (pixel-aligned only)
 
     def __init__(self, dit_config: DiTConfig, image: bool = True, image_size: int = 64,
-                 path: str = "data", pixel_aligned: bool = False):
+                 path: str = "data", pixel_aligned: bool = False, transport_anchors: bool = False):
         super().__init__()
+        self.latent_channels = dit_config.latent_channels
+        self.transport_anchors = bool(transport_anchors)
         if path not in ("data", "noise"):
             raise ValueError(f"path must be 'data' or 'noise', got {path!r}")
         self.pixel_aligned = bool(pixel_aligned and image)
@@ -149,12 +168,34 @@ class Refiner(nn.Module):
         token_dim = (image_encoder.pixel_dim + self.anchor_embedding.out_dim
                      if self.pixel_aligned else 0)
         dit_config = replace(dit_config, image_dim=dit_config.image_dim if image else 0,
-                             coarse_condition=path == "noise", token_feature_dim=token_dim)
+                             coarse_condition=path == "noise", token_feature_dim=token_dim,
+                             latent_channels=self.latent_channels + 3 * self.transport_anchors)
         self.path = path
         self.dit = DiT(dit_config)
         self.image_encoder = image_encoder
         self.camera = front_camera()   # the prompt's camera (pairs.front_image)
         self.register_buffer("latent_scale", torch.ones(()))
+        if self.transport_anchors:   # 1 / std of the training offsets (fine − coarse query point)
+            self.register_buffer("anchor_scale", torch.ones(()))
+
+    def to_state(self, z: torch.Tensor, anchor_offset: torch.Tensor | None = None) -> torch.Tensor:
+        """VAE latent (B, M, C) (+ anchor offsets (B, M, 3), unit box; default 0) → flow state."""
+        state = z * self.latent_scale                                              # (B, M, C)
+        if not self.transport_anchors:
+            return state
+        if anchor_offset is None:
+            anchor_offset = torch.zeros(*z.shape[:-1], 3, dtype=z.dtype, device=z.device)
+        return torch.cat([state, anchor_offset.to(z.dtype) * self.anchor_scale], -1)  # (B, M, C+3)
+
+    def from_state(self, state: torch.Tensor, anchors: torch.Tensor
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flow state (B, M, C[+3]) + the coarse anchors (B, M, 3) → (VAE latent (B, M, C), the
+        anchors to decode it at (B, M, 3): moved by the state's offsets when transported)."""
+        c = self.latent_channels
+        z = state[..., :c] / self.latent_scale                                     # (B, M, C)
+        if not self.transport_anchors:
+            return z, anchors
+        return z, anchors.to(state.dtype) + state[..., c:] / self.anchor_scale     # (B, M, 3)
 
     @property
     def uses_image(self) -> bool:
@@ -180,7 +221,7 @@ class Refiner(nn.Module):
 
     def velocity(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
                  coarse: torch.Tensor | None, guidance: float = 1.0) -> torch.Tensor:
-        """v(z, t) on scaled latents (B, M, C); ``guidance`` ≠ 1 applies classifier-free guidance.
+        """v(z, t) on flow states (B, M, C[+3]) (:meth:`to_state`); ``guidance`` ≠ 1 applies classifier-free guidance.
         ``prompt``: from :meth:`encode_images` (a bare (B, P, D) tensor is read as patch tokens)."""
         if isinstance(prompt, torch.Tensor):
             prompt = ImagePrompt(prompt)
@@ -199,7 +240,7 @@ class Refiner(nn.Module):
     def source(self, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
                generator: torch.Generator | None = None,
                schedule: NoiseSchedule = NoiseSchedule()) -> torch.Tensor:
-        """Where sampling starts, on scaled latents: the (noise-augmented) coarse latent, or pure
+        """Where sampling starts, on flow states: the (noise-augmented) coarse latent, or pure
         noise for the noise → fine path."""
         if self.path == "noise":
             return randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
@@ -214,16 +255,22 @@ def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_chan
     dit_config = DIT_PRESETS[dit_preset] if isinstance(dit_preset, str) else dit_preset
     dit_config = replace(dit_config, latent_channels=latent_channels, n_tokens=n_tokens)
     return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
-                   pixel_aligned=cfg.pixel_aligned)
+                   pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors)
 
 
 # ------------------------------------------------------------------ training
 
-def _batch(lp: LatentPairs, idx: np.ndarray, scale: float, device) -> dict[str, torch.Tensor]:
-    return {"z0": torch.from_numpy(lp.z0[idx]).to(device) * scale,
-            "z1": torch.from_numpy(lp.z1[idx]).to(device) * scale,
-            "images": torch.from_numpy(lp.images[idx]).to(device),
-            "anchors": torch.from_numpy(lp.coarse_queries[idx]).to(device)}
+def _batch(lp: LatentPairs, idx: np.ndarray, model: Refiner, device) -> dict[str, torch.Tensor]:
+    """Rows ``idx`` as flow states: z0 (coarse, anchor offset 0), z1 (fine, offset fine − coarse
+    query point), the prompts and the coarse anchors."""
+    def tensor(a):
+        return torch.from_numpy(a[idx]).to(device)
+
+    anchors = tensor(lp.coarse_queries)                                          # (B, M, 3)
+    with torch.no_grad():
+        return {"z0": model.to_state(tensor(lp.z0)),
+                "z1": model.to_state(tensor(lp.z1), tensor(lp.fine_queries) - anchors),
+                "images": tensor(lp.images), "anchors": anchors}
 
 
 def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
@@ -248,8 +295,9 @@ def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConf
 def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None, steps: int,
                    guidance: float = 1.0, noise_level: int = 0, sampler: str = "euler",
                    seed: int = 0, progress: bool = False, anchors: torch.Tensor | None = None):
-    """Scaled coarse latents (B, M, C) (+ their anchor points (B, M, 3), needed by a
-    pixel-aligned refiner) → the flow's trajectory (:class:`dg3dlab.flow.Trajectory`)."""
+    """Coarse flow states (B, M, C[+3]) (:meth:`Refiner.to_state`; + their anchor points
+    (B, M, 3), needed by a pixel-aligned refiner) → the flow's trajectory of states
+    (:class:`dg3dlab.flow.Trajectory`); :meth:`Refiner.from_state` gives what to decode."""
     gen = torch.Generator(device=z0.device).manual_seed(seed)
     prompt = model.encode_images(images, anchors)
     start = model.source(z0, noise_level, gen)
@@ -259,18 +307,34 @@ def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None
 
 @torch.no_grad()
 def latent_eval(model: Refiner, lp: LatentPairs, cfg: FlowTrainConfig, device) -> dict:
-    """Cheap held-out numbers in latent space: mean ‖z − z1‖² of the refined vs the coarse latent."""
+    """Cheap held-out numbers in latent space: mean ‖z − z1‖² of the refined vs the coarse latent
+    (scaled token channels); with anchor transport also the mean anchor error (unit box)."""
     model.eval()
     n = min(cfg.eval_shapes, len(lp))
-    batch = _batch(lp, np.arange(n), float(model.latent_scale), device)
+    batch = _batch(lp, np.arange(n), model, device)
     traj = sample_latents(model, batch["z0"], batch["images"], cfg.eval_sampler_steps,
                           seed=cfg.seed, anchors=batch["anchors"])
-    refined = float((traj.final - batch["z1"]).pow(2).mean())
-    coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
+    c = model.latent_channels
+    refined = float((traj.final - batch["z1"])[..., :c].pow(2).mean())
+    coarse = float((batch["z0"] - batch["z1"])[..., :c].pow(2).mean())
+    out = {"latent_mse_refined": refined, "latent_mse_coarse": coarse,
+           "latent_mse_ratio": refined / max(coarse, 1e-12), "straightness": traj.straightness()}
+    if model.transport_anchors:
+        fine_anchors = model.from_state(batch["z1"], batch["anchors"])[1]
+        moved = model.from_state(traj.final, batch["anchors"])[1]
+        out["anchor_error"] = float((moved - fine_anchors).norm(dim=-1).mean())
+        out["anchor_error_coarse"] = float((batch["anchors"] - fine_anchors).norm(dim=-1).mean())
     model.train()
-    return {"latent_mse_refined": refined, "latent_mse_coarse": coarse,
-            "latent_mse_ratio": refined / max(coarse, 1e-12),
-            "straightness": traj.straightness()}
+    return out
+
+
+def set_scales(model: Refiner, train_lp: LatentPairs) -> None:
+    """Latent scale = 1 / std of the training z1; anchor scale = 1 / std of the training anchor
+    offsets (fine − coarse query point), so every state channel has unit scale."""
+    model.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
+    if model.transport_anchors:
+        offsets = train_lp.fine_queries - train_lp.coarse_queries
+        model.anchor_scale.fill_(1.0 / max(float(offsets.std()), 1e-6))
 
 
 def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: FlowTrainConfig,
@@ -294,7 +358,7 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
                                max_pairs=cfg.eval_shapes, progress=progress and is_main_process())
     torch.manual_seed(cfg.seed)
     model = build_refiner(dit_preset, cfg, vae.config.latent_channels, vae.config.n_tokens).to(device)
-    model.latent_scale.fill_(1.0 / max(float(train_lp.z1.std()), 1e-6))
+    set_scales(model, train_lp)
     run = TrainingRun(out, "flow", model, cfg,
                       identity={"train_config": asdict(cfg), "dit_config": asdict(model.dit.config),
                                 "vae_sha256": vae_id},
@@ -304,11 +368,9 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
                       device=device)
     if resume:
         run.resume()
-    scale = float(model.latent_scale)
-
     def step_loss(rng, gen):
         rows = keep_local(rng.integers(0, len(train_lp), cfg.batch_size))
-        batch = _batch(train_lp, rows, scale, device)
+        batch = _batch(train_lp, rows, model, device)
         loss = flow_loss(model, batch, cfg, rng, gen)
         return loss, float(loss.detach()), {}
 
@@ -331,7 +393,10 @@ def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None
     if vae is not None and weights_digest(vae) != payload["vae_sha256"]:
         raise CheckpointError(f"{path}: this refiner was trained on another VAE "
                               f"(sha256 {payload['vae_sha256'][:12]}…, given {weights_digest(vae)[:12]}…)")
-    model = Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
-                    pixel_aligned=cfg.pixel_aligned).to(device)
+    model = Refiner(replace(dit_config, latent_channels=dit_config.latent_channels
+                            - 3 * cfg.transport_anchors),
+                    image=cfg.image, image_size=cfg.image_size, path=cfg.path,
+                    pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors
+                    ).to(device)
     load_state_strict(model, payload["model"], path)
     return model.eval(), payload

@@ -34,14 +34,15 @@ def main() -> None:
     refiner, payload = build_refiner_from_checkpoint(args.ckpt, vae)
     cfg = payload["train_config"]
     lp = encode_pairs(vae, args.data, "heldout", cfg["strategy"], seed=cfg["match_seed"], progress=False)
-    batch = _batch(lp, np.arange(len(lp)), float(refiner.latent_scale), "cpu")
+    batch = _batch(lp, np.arange(len(lp)), refiner, "cpu")
+    c = refiner.latent_channels   # the token channels of the state (anchor offsets excluded)
     images = batch["images"]
-    coarse = float((batch["z0"] - batch["z1"]).pow(2).mean())
+    coarse = float((batch["z0"] - batch["z1"])[..., :c].pow(2).mean())
 
     def error(prompt, guidance=1.0) -> float:
         z = sample_latents(refiner, batch["z0"], prompt, 10, guidance=guidance, seed=0,
                            anchors=batch["anchors"]).final
-        return float((z - batch["z1"]).pow(2).mean()) / coarse
+        return float((z - batch["z1"])[..., :c].pow(2).mean()) / coarse
 
     print(f"1. refined latent error / coarse latent error, {len(lp)} held-out pairs")
     for label, prompt, guidance in (("true prompt", images, 1.0),
