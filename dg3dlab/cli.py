@@ -626,7 +626,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
     s.add_argument("-o", "--output", required=True, help="refined mesh (format from the extension)")
     s.add_argument("--image", default=None,
-                   help="prompt image (default: a front view rendered from the input)")
+                   help="prompt image: the object's front view, as the training prompts (pixel-aligned "
+                        "features read it by projecting each token with that camera); default: a "
+                        "front view rendered from the input")
     s.add_argument("--ckpt", default=None, help="refiner checkpoint (default: the shipped one)")
     s.add_argument("--preview", default=None, type=_png_path, help="write an input-vs-refined PNG here")
     s.add_argument("--max-faces", type=_positive_int, default=2_000_000)

@@ -106,6 +106,7 @@ def test_every_variant_trains(variant, smoke_vae, smoke_pairs, tmp_path):
     assert refiner.uses_image == (variant != "no-image")
     assert refiner.path == ("noise" if variant == "cross-attn" else "data")
     assert refiner.pixel_aligned == (variant not in ("no-pixel", "no-image"))
+    assert refiner.transport_anchors == (variant != "fixed-anchors")
     assert np.isfinite(result.history[-1]["train_loss"])
 
 
@@ -117,6 +118,8 @@ def test_untrained_refiner_returns_the_vae_reconstruction_of_the_input(smoke_vae
     mesh = trimesh.creation.icosphere(subdivisions=3, radius=0.4)
     out = refine_mesh(refiner, vae, mesh, settings=RefineSettings(steps=3, resolution=32))
     torch.testing.assert_close(out.trajectory.final, out.trajectory.states[0])
+    assert refiner.transport_anchors   # (the smoke preset) and the anchors did not move either
+    np.testing.assert_allclose(out.refined_query_points, out.query_points, atol=1e-6)
     assert out.image_source == "rendered from the input"
 
 
@@ -263,3 +266,44 @@ def test_pixel_aligned_prompt_reads_the_image_where_each_token_sits():
     assert float(dropped.tokens.abs().max()) == 0 and float(dropped.pixel.abs().max()) == 0
     uncond = prompt.unconditional()
     assert float(uncond.pixel.abs().max()) == 0 and uncond.tokens.shape == prompt.tokens.shape
+
+
+def test_anchor_transport_states_and_a_constant_velocity_moves_the_anchors_by_its_integral():
+    """State = (z·s, offset·a); the training target carries fine − coarse query point; with the
+    output layer's weights zero the velocity is its bias b, so K Euler steps move the anchors by
+    exactly b / a (the integral of a constant over t ∈ [0, 1])."""
+    from dg3dlab.latents import LatentPairs
+    from dg3dlab.models.dit import DIT_PRESETS
+    from dg3dlab.refiner import Refiner, _batch, sample_latents, set_scales
+
+    torch.manual_seed(0)
+    refiner = Refiner(DIT_PRESETS["smoke"], image=False, transport_anchors=True)
+    c, m = DIT_PRESETS["smoke"].latent_channels, 6
+    rng = np.random.default_rng(0)
+    cq = rng.uniform(-0.4, 0.4, (3, m, 3)).astype(np.float32)
+    fq = (cq + rng.normal(0, 0.02, cq.shape)).astype(np.float32)
+    lp = LatentPairs("nn", "train", "x", rng.normal(0, 3, (3, m, c)).astype(np.float32),
+                     rng.normal(0, 3, (3, m, c)).astype(np.float32), cq, fq,
+                     np.zeros((3, 8, 8, 3), np.uint8), np.arange(3), np.array(["a"] * 3),
+                     np.zeros(3), np.ones(3))
+    set_scales(refiner, lp)
+    a, s = float(refiner.anchor_scale), float(refiner.latent_scale)
+    assert a == pytest.approx(1 / (fq - cq).std(), rel=1e-5) and s == pytest.approx(1 / lp.z1.std(), rel=1e-5)
+    batch = _batch(lp, np.arange(3), refiner, "cpu")
+    assert batch["z1"].shape == (3, m, c + 3)
+    np.testing.assert_allclose(batch["z1"][..., c:].numpy(), (fq - cq) * a, rtol=1e-5, atol=1e-6)
+    assert float(batch["z0"][..., c:].abs().max()) == 0                 # the coarse anchors, offset 0
+    z, moved = refiner.from_state(batch["z1"], batch["anchors"])        # round trip
+    np.testing.assert_allclose(z.numpy(), lp.z1, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(moved.numpy(), fq, atol=1e-6)
+
+    bias = torch.tensor([0.5, -1.0, 2.0])
+    with torch.no_grad():
+        refiner.dit.out.weight.zero_()
+        refiner.dit.out.bias.zero_()
+        refiner.dit.out.bias[c:] = bias
+    traj = sample_latents(refiner, batch["z0"][:1], None, steps=4)
+    z, moved = refiner.from_state(traj.final, batch["anchors"][:1])
+    np.testing.assert_allclose(z.numpy(), lp.z0[:1], rtol=1e-5, atol=1e-5)   # tokens untouched
+    np.testing.assert_allclose((moved - batch["anchors"][:1]).numpy(),
+                               np.broadcast_to(bias.numpy() / a, (1, m, 3)), rtol=1e-5)

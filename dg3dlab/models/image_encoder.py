@@ -50,7 +50,7 @@ class PatchImageEncoder(nn.Module):
     @property
     def pixel_dim(self) -> int:
         """Width of :meth:`pixel_features`: the image and every convolution's output, stacked."""
-        return 3 + 32 + 64 + self.dim
+        return 3 + sum(m.out_channels for m in self.convs if isinstance(m, nn.Conv2d))
 
     def feature_maps(self, images: torch.Tensor) -> list[torch.Tensor]:
         """The image and each convolution's output: (B, 3, S, S), (B, 32, S/2, S/2),
@@ -90,9 +90,9 @@ def project_to_image(points: torch.Tensor, camera) -> torch.Tensor:
     position = torch.as_tensor(camera.position, dtype=points.dtype, device=points.device)
     p = (points - position) @ rotation.T                                  # (B, M, 3) camera frame
     if camera.projection == "perspective":
-        half = camera.focal_px() / camera.resolution                      # f / S
+        focal_over_size = camera.focal_px() / camera.resolution           # f / S
         depth = p[..., 2:].clamp_min(1e-6)
-        uv = 2 * half * p[..., :2] / depth                                # (B, M, 2)
+        uv = 2 * focal_over_size * p[..., :2] / depth                     # (B, M, 2)
         return torch.where(p[..., 2:] > 0, uv, torch.full_like(uv, 2.0))  # behind: outside
     return 2 * p[..., :2] / camera.ortho_extent                           # (B, M, 2)
 
