@@ -9,6 +9,7 @@ dependencies:
       - torch==2.13.0
       - numpy>=1.26
       - scipy>=1.11
+      - pykdtree>=1.3
       - trimesh>=4.4
       - fpsample>=0.3
       - libigl>=2.5

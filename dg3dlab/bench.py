@@ -53,20 +53,24 @@ def bench_fps(quick: bool) -> BenchRow:
 
 def bench_nn(quick: bool) -> list[BenchRow]:
     """Paper-scale token matching (2048 fine queries into 20 480 coarse points) as the library
-    does it, against brute force and against a cKDTree with scipy's default build."""
+    does it (pykdtree), against brute force, a cKDTree with scipy's default build and the
+    library's tuned cKDTree (what matching used before)."""
     from scipy.spatial import cKDTree
 
+    from .geometry.neighbours import kdtree
     from .matching import nearest_neighbour_queries
 
     rng = np.random.default_rng(0)
     queries, cloud = rng.random((2048, 3)), rng.random((20480, 3))
     repeat = 5 if quick else 15
     fast = best_of(lambda: nearest_neighbour_queries(queries, cloud), repeat)
+    tuned = best_of(lambda: kdtree(cloud).query(queries, workers=-1), repeat)
     default = best_of(lambda: cKDTree(cloud).query(queries, workers=-1), repeat)
     ref = best_of(lambda: torch.cdist(torch.from_numpy(queries), torch.from_numpy(cloud)).argmin(1))
-    return [BenchRow("nn 2048 into 20480 (matching, tuned cKDTree)", fast, "torch.cdist", ref, 2048),
-            BenchRow("nn 2048 into 20480 (matching, tuned cKDTree)", fast, "cKDTree, default build",
-                     default, 2048)]
+    name = "nn 2048 into 20480 (matching, pykdtree)"
+    return [BenchRow(name, fast, "torch.cdist", ref, 2048),
+            BenchRow(name, fast, "cKDTree, default build", default, 2048),
+            BenchRow(name, fast, "cKDTree, tuned build", tuned, 2048)]
 
 
 def bench_mesh_sdf(quick: bool) -> list[BenchRow]:

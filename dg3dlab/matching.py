@@ -7,7 +7,7 @@ z1 (fine) only has to move each token a little instead of learning a permutation
 
 ==========  ==================================================================================
 ``nn``      paper: X0_fine by random + FPS on the fine cloud; coarse query i = the nearest
-            point of the full coarse cloud to X0_fine[i] (scipy cKDTree).
+            point of the full coarse cloud to X0_fine[i] (an exact k-d tree, pykdtree).
 ``fps``     "w/o token matching": independent random + FPS on each cloud; token i of one has
             nothing to do with token i of the other.
 ``sort``    "sorting": both FPS sets ordered along one Morton (z-order) curve, matched by index.
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .geometry.neighbours import nearest
+from .geometry.neighbours import nearest_index
 from .geometry.sampling import morton_order, two_stage_downsample
 
 STRATEGIES = ("nn", "fps", "sort", "ot")
@@ -53,8 +53,7 @@ class Match:
 
 def nearest_neighbour_queries(fine_queries: np.ndarray, coarse_points: np.ndarray) -> np.ndarray:
     """(M, 3), (N, 3) → (M, 3): for each fine query point the nearest point of the coarse cloud."""
-    _, index = nearest(coarse_points, fine_queries)
-    return coarse_points[index]
+    return coarse_points[nearest_index(coarse_points, fine_queries)]
 
 
 def sorted_pairing(fine_queries: np.ndarray, coarse_queries: np.ndarray

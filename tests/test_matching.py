@@ -26,6 +26,20 @@ def test_nearest_neighbour_equals_brute_force():
     np.testing.assert_array_equal(got, coarse[d.argmin(1)])
 
 
+def test_nearest_index_is_exact_at_paper_scale_for_any_layout():
+    """pykdtree (matching's engine) against brute force on 2048 queries into 20 480 points, for
+    float32 input and a non-contiguous (strided) view."""
+    from dg3dlab.geometry.neighbours import nearest_index
+
+    rng = np.random.default_rng(1)
+    cloud = rng.random((20480, 6))[:, ::2]                        # a strided (N, 3) view
+    queries = rng.random((2048, 3)).astype(np.float32)
+    got = nearest_index(cloud, queries)
+    d = ((queries[:, None].astype(np.float64) - cloud[None]) ** 2).sum(-1)
+    assert got.dtype == np.int64 and got.shape == (2048,)
+    np.testing.assert_array_equal(got, d.argmin(1))
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_optimal_assignment_is_optimal_on_small_sets(seed):
     rng = np.random.default_rng(seed)

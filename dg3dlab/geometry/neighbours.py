@@ -5,6 +5,10 @@ nodes and 64 points per leaf: on 2 cores this builds a 20 480-point tree in ~4 m
 ~9 ms with the defaults, and queries as fast — the build is most of the cost of one
 paper-scale token matching (2048 queries into 20 480 points: ~7 ms vs ~12 ms, ``dg3dlab bench``).
 Results are exact either way; only the tree's shape changes.
+
+One query of one point set — token matching, :func:`nearest_index` — uses pykdtree instead: its
+build is several times cheaper than even that cKDTree's, so a paper-scale match costs about half
+(``dg3dlab bench`` times both). cKDTree stays for everything that reuses a tree or asks for k > 1.
 """
 
 from __future__ import annotations
@@ -27,3 +31,14 @@ def nearest(points: np.ndarray, queries: np.ndarray, k: int = 1,
     """Distances and indices of the k nearest ``points`` to each query: (Q,) each for k = 1,
     else (Q, k). All cores (``workers=-1``). ``tree``: one already built on ``points``."""
     return (kdtree(points) if tree is None else tree).query(queries, k=k, workers=-1)
+
+
+def nearest_index(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Index (Q,) int64 of the nearest of ``points`` (N, 3) to each of ``queries`` (Q, 3): exact,
+    one tree built and queried once (pykdtree, 32 points per leaf, all cores)."""
+    from pykdtree.kdtree import KDTree
+
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    queries = np.ascontiguousarray(queries, dtype=np.float64)
+    _, index = KDTree(points, leafsize=32).query(queries, k=1)
+    return index.astype(np.int64)
