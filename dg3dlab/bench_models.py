@@ -99,11 +99,15 @@ def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow]
 
     torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
     rows, mfu = [], {}
+    from .hardware import native_bf16
+
     repeat = 2 if quick else 3
+    emulated = not native_bf16("cpu")   # emulated bf16 steps take 10–40× longer: time one
     for name, make in (("VAE", _vae_step_fn), ("DiT", _dit_step_fn)):
         step16, fb16 = make(True)
-        step16()                                                      # warm-up
-        t16 = best_of(step16, repeat)
+        if not emulated:
+            step16()                                                  # warm-up
+        t16 = best_of(step16, 1 if emulated else repeat)
         step32, fb32 = make(False)
         step32()
         t32 = best_of(step32, repeat)
@@ -147,8 +151,10 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     """The classroom decoder on a dense 64³ grid: queries/s of the library's path against the
     masked-SDPA reference and bf16, FLOPs per query and the arithmetic bound they imply
     (fp32 matmul peak / FLOPs per query), and grid points resolved per second with the narrow
-    band (exact queries only near the surface) at 64³ and 128³."""
+    band (exact queries only near the surface; 128³ seeded by the 64³ one) at 64³ and 128³,
+    against the dense grid at the measured rate."""
     from .geometry.grid import evaluate_grid_narrow_band, grid_points
+    from .hardware import native_bf16
 
     model, z, anchors = _decoder_and_latent()
     local = model.query_cross if model.local else None
@@ -156,7 +162,9 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     repeat = 1 if quick else 2
     fp32, bf16 = model.sdf_function(z, anchors), model.sdf_function(z, anchors, bf16=True)
     t32 = best_of(lambda: fp32(pts), repeat)
-    t16 = best_of(lambda: bf16(pts), repeat)
+    # emulated bf16 is ~7× slower than fp32: timed on an eighth of the grid, scaled to all of it
+    sub = pts if native_bf16("cpu") else pts[:len(pts) // 8]
+    t16 = best_of(lambda: bf16(sub), repeat) * len(pts) / len(sub)
     res = round(len(pts) ** (1 / 3))
     rows = [BenchRow(f"decoder {res}^3 dense queries, bf16", t16, "fp32", t32, len(pts))]
     if local is not None:
@@ -167,20 +175,23 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
             local.masked_reference = False
         rows.append(BenchRow(f"decoder {res}^3 dense queries, fp32 (k-NN logits gathered)", t32,
                              "masked SDPA over all M tokens", t_masked, len(pts)))
-    chunk = pts[:4096]
-    flops_per_query = count_flops(lambda: fp32(chunk)) / len(chunk)
+    # counted over the whole grid: a chunk's logits span only the tokens its queries read
+    flops_per_query = count_flops(lambda: fp32(pts)) / len(pts)
     qps = len(pts) / min(t16, t32)
     bound = peaks["fp32"] / flops_per_query
     band = {}
     for r in ((64,) if quick else (64, 128)):
-        t0 = time.perf_counter()
+        seconds = best_of(lambda: evaluate_grid_narrow_band(fp32, r), repeat)
         _, fraction = evaluate_grid_narrow_band(fp32, r)
-        seconds = time.perf_counter() - t0
+        dense_seconds = r ** 3 * t32 / len(pts)          # at the dense fp32 rate measured above
         band[str(r)] = {"seconds": seconds, "exact_fraction": fraction,
-                        "grid_points_per_s": r ** 3 / seconds}
+                        "grid_points_per_s": r ** 3 / seconds, "dense_seconds": dense_seconds}
+        rows.append(BenchRow(f"decode a {r}^3 grid, narrow band ({fraction:.0%} queried)", seconds,
+                             f"dense {r}^3 (the fp32 rate above)", dense_seconds, r ** 3))
     return rows, {"queries_per_s": qps, "fp32_queries_per_s": len(pts) / t32,
                   "flops_per_query": flops_per_query, "fp32_bound_queries_per_s": bound,
-                  "decode_mfu_fp32": len(pts) / t32 / bound, "narrow_band": band}
+                  "decode_mfu_fp32": len(pts) / t32 / bound, "narrow_band": band,
+                  "grid_points_per_s": max(b["grid_points_per_s"] for b in band.values())}
 
 
 def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:

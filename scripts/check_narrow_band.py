@@ -1,9 +1,11 @@
 """Does the narrow-band decode give the dense decode's mesh? Measured on held-out pairs.
 
     python scripts/check_narrow_band.py --data runs/pairs-classroom-s0 [--every 3] [--band 0.02]
+        [--resolution 128] [--fine-band-cells 1.0]
 
 For each chosen held-out pair, the shipped VAE encodes the fine and the coarse surface; each latent
-is decoded on the dense 64³ grid and with ``evaluate_grid_narrow_band``. Prints the signs that
+is decoded on the dense grid (64³ by default) and with ``evaluate_grid_narrow_band`` (from 96³ on
+seeded by its own half-resolution grid, with a band of ``--fine-band-cells`` fine spacings). Prints the signs that
 differ, the largest difference at the corners of crossing cells (what marching cubes reads), the
 fraction of grid points queried and the two timings.
 """
@@ -16,8 +18,8 @@ import numpy as np
 from dg3dlab.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
-from dg3dlab.geometry.grid import (DEFAULT_NARROW_BAND, _crossing_corners, evaluate_grid,
-                                   evaluate_grid_narrow_band)
+from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, _crossing_corners,
+                                   evaluate_grid, evaluate_grid_narrow_band)
 from dg3dlab.train import build_vae_from_checkpoint
 
 
@@ -27,6 +29,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=3)
     ap.add_argument("--band", type=float, default=DEFAULT_NARROW_BAND)
     ap.add_argument("--resolution", type=int, default=64)
+    ap.add_argument("--fine-band-cells", type=float, default=DEFAULT_FINE_BAND_CELLS)
     args = ap.parse_args()
     vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())
     dataset = PairDataset(args.data, "heldout")
@@ -39,7 +42,8 @@ def main() -> None:
             t0 = time.perf_counter()
             dense = evaluate_grid(fn, args.resolution)
             t1 = time.perf_counter()
-            sparse, fraction = evaluate_grid_narrow_band(fn, args.resolution, band=args.band)
+            sparse, fraction = evaluate_grid_narrow_band(fn, args.resolution, band=args.band,
+                                                         fine_band_cells=args.fine_band_cells)
             t2 = time.perf_counter()
             t_dense, t_band = t_dense + t1 - t0, t_band + t2 - t1
             signs += int(((dense < 0) != (sparse < 0)).sum())
@@ -49,7 +53,8 @@ def main() -> None:
         print(f"pair {pair.index:4d} {pair.family:14s} queried {fractions[-2]:.3f} / {fractions[-1]:.3f}"
               f"  signs differing so far {signs}", flush=True)
     f = np.array(fractions)
-    print(f"{len(f)} latents ({len(f) // 2} held-out pairs, fine + coarse), {args.resolution}^3, band {args.band}:"
+    print(f"{len(f)} latents ({len(f) // 2} held-out pairs, fine + coarse), {args.resolution}^3, band {args.band}"
+          f" (fine band {args.fine_band_cells} cells from 96^3 on):"
           f" {signs} signs differ from the dense grid; largest difference at crossing corners {worst:.2g};"
           f" queried {f.mean():.3f} of the grid (min {f.min():.3f}, max {f.max():.3f});"
           f" dense {t_dense:.1f} s, narrow band {t_band:.1f} s ({t_dense / t_band:.2f}x)")

@@ -34,7 +34,7 @@ def test_summary_reports_targets_met_and_missed():
     assert "10.0x" in text and "target nn_match_ms <= 10: 4 met" in text
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
     assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
-    assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_queries_per_s"}
+    assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_points_per_s"}
 
 
 def test_decoder_flops_per_query_match_the_closed_form():

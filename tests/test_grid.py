@@ -89,3 +89,37 @@ def test_crossing_corners_are_the_cells_marching_cubes_reads():
                 if (cube < 0.1).any() and (cube >= 0.1).any():
                     want[i:i + 2, j:j + 2, k:k + 2] = True
     assert np.array_equal(_crossing_corners(v, 0.1), want)
+
+
+@pytest.mark.parametrize("coarse, fine", [(22, 64), (64, 128), (5, 9)])
+def test_upsample_trilinear_is_exact_on_affine_fields_and_equals_scipy(coarse, fine):
+    """Trilinear interpolation reproduces an affine field exactly (a closed form) and equals
+    ``scipy.ndimage.map_coordinates(order=1)`` on a random one."""
+    from scipy.ndimage import map_coordinates
+
+    from dg3dlab.geometry.grid import grid_points, upsample_trilinear
+
+    field = lambda r: (grid_points(r) @ np.array([0.3, -1.2, 0.7]) + 0.1).reshape(r, r, r)
+    np.testing.assert_allclose(upsample_trilinear(field(coarse), fine), field(fine), atol=1e-5)
+    noise = np.random.default_rng(0).normal(size=(coarse,) * 3).astype(np.float32)
+    pos = np.linspace(0.0, coarse - 1, fine)
+    i, j, k = np.meshgrid(pos, pos, pos, indexing="ij")
+    want = map_coordinates(noise, [i.ravel(), j.ravel(), k.ravel()], order=1, mode="nearest")
+    got = upsample_trilinear(noise, fine)
+    assert got.dtype == np.float32 and got.shape == (fine,) * 3
+    np.testing.assert_allclose(got.ravel(), want, atol=1e-5)
+
+
+def test_high_resolutions_are_seeded_by_the_half_resolution_narrow_band(monkeypatch):
+    """At 128³ the grid is seeded by the 64³ narrow band (values exact near the surface), so a
+    band of one fine spacing suffices: the same signs as the one-level method (dense 43³ coarse
+    grid, band 0.03) for far fewer queries."""
+    import dg3dlab.geometry.grid as grid
+
+    sdf = _sphere_and_plate([])
+    dense = grid.evaluate_grid(sdf, 128)
+    two_level, f_two = grid.evaluate_grid_narrow_band(sdf, 128)
+    monkeypatch.setattr(grid, "HIERARCHY_FROM", 10 ** 6)
+    one_level, f_one = grid.evaluate_grid_narrow_band(sdf, 128)
+    assert np.array_equal(two_level > 0, dense > 0) and np.array_equal(one_level > 0, dense > 0)
+    assert f_two < 0.5 * f_one

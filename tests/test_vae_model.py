@@ -253,10 +253,12 @@ def test_local_vae_needs_anchors_and_uses_them(batch):
         enc = model.encode(points[:1], normals[:1], sample=False, query_seed=0)
         with pytest.raises(ValueError, match="anchors"):
             model.sdf_function(enc.z)
-        sdf = model.sdf_function(enc.z, enc.query_points)(queries[0].numpy())
         ref = model(points[:1], normals[:1], queries[:1], query_points=enc.query_points,
                     sample=False).sdf[0]
-    np.testing.assert_allclose(sdf, ref.numpy(), atol=1e-5)
+        # one chunk; then many, with the queries sorted along a Morton curve and put back
+        for chunk in (4096, 16):
+            sdf = model.sdf_function(enc.z, enc.query_points, chunk=chunk)(queries[0].numpy())
+            np.testing.assert_allclose(sdf, ref.numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="decoder_attention"):
         build_vae("smoke", decoder_attention="sparse")
 

@@ -46,6 +46,8 @@ def evaluate_grid(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
 
 
 DEFAULT_NARROW_BAND = 0.03   # the seed band of evaluate_grid_narrow_band (unit-box units)
+DEFAULT_FINE_BAND_CELLS = 1.0  # the seed band over a half-resolution narrow-band grid (fine spacings)
+HIERARCHY_FROM = 96          # resolutions from here on are seeded by the narrow band at half resolution
 
 
 def _crossing_corners(values: np.ndarray, level: float) -> np.ndarray:
@@ -67,48 +69,76 @@ def _crossing_corners(values: np.ndarray, level: float) -> np.ndarray:
     return corners
 
 
+def upsample_trilinear(coarse: np.ndarray, resolution: int) -> np.ndarray:
+    """(Rc, Rc, Rc) grid values → (R, R, R) float32: the trilinear interpolation at the points
+    of an R-grid spanning the same box. Separable — one linear pass per axis — which is ~8×
+    faster than ``scipy.ndimage.map_coordinates(order=1)`` at 64³ → 128³ (tested equal)."""
+    rc = coarse.shape[0]
+    pos = np.linspace(0.0, rc - 1, resolution)                            # fine axis in coarse units
+    below = np.clip(np.floor(pos).astype(np.int64), 0, rc - 2)
+    weight = (pos - below).astype(np.float32)
+    out = np.asarray(coarse, dtype=np.float32)
+    for ax in range(3):
+        shape = [1, 1, 1]
+        shape[ax] = resolution
+        lo, hi = np.take(out, below, axis=ax), np.take(out, below + 1, axis=ax)
+        out = lo + weight.reshape(shape) * (hi - lo)
+    return out
+
+
 def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
                               bound: float = DEFAULT_BOUND, band: float = DEFAULT_NARROW_BAND,
-                              stride: int = 3, level: float = 0.0) -> tuple[np.ndarray, float]:
+                              stride: int = 3, level: float = 0.0,
+                              fine_band_cells: float = DEFAULT_FINE_BAND_CELLS
+                              ) -> tuple[np.ndarray, float]:
     """Like :func:`evaluate_grid`, but exact only near the surface; returns (values, fraction
-    of the grid's size evaluated exactly, the coarse pass included).
+    of the grid's size evaluated exactly, every coarser pass included).
 
-    1. A coarse grid with one point every ``stride`` fine spacings is evaluated exactly (its
-       points *are* fine grid points when ``stride`` divides R − 1, e.g. R = 64, stride 3); the
-       other fine points take its trilinear interpolation — far from the surface only the sign
-       matters to marching cubes.
-    2. Exact wherever the interpolation is within ``band`` of ``level``.
+    1. A coarse grid seeds the fine one: the other fine points take its trilinear
+       interpolation — far from the surface only the sign matters to marching cubes. Up to
+       ``HIERARCHY_FROM - 1`` the coarse grid has one point every ``stride`` fine spacings and
+       is evaluated densely (its points *are* fine grid points when ``stride`` divides R − 1,
+       e.g. R = 64, stride 3). From ``HIERARCHY_FROM`` on it is this same narrow-band grid at
+       half the resolution (128³ ← 64³ ← 22³ dense), so its values near the surface are
+       already exact and the interpolation there is close.
+    2. Exact wherever the interpolation is within a seed band of ``level``: ``band`` (unit-box
+       units) over a dense coarse grid, ``fine_band_cells`` fine spacings over a narrow-band one.
     3. Surface tracking: every cell whose corner values straddle ``level`` gets all 8 corners
        evaluated exactly; new values can move the crossing, so this repeats until no crossing
        cell has an inexact corner (each round only adds points: it stops).
 
     Marching cubes reads values only at corners of crossing cells, so the mesh is the dense
     grid's mesh unless the interpolated sign is wrong somewhere the tracking never reaches: a
-    surface component thinner than the coarse spacing (3 fine cells) whose interpolation stays
-    farther than ``band`` from ``level`` (tests: a 0.016-thick plate is found at 64³ with band
-    0.02, at 48³ only with 0.03). ``python scripts/check_narrow_band.py --data PAIRS --every 6``
-    on 30 learned classroom SDFs (15 held-out pairs, fine + coarse, 64³): band 0.03, no sign
-    differs from the dense grid and the crossing values are equal, with 18 % of the grid queried
+    surface component thinner than the coarse spacing whose interpolation stays farther than
+    the seed band from ``level`` (tests: a 0.016-thick plate is found at 64³ with band 0.02, at
+    48³ only with 0.03). ``python scripts/check_narrow_band.py --data PAIRS --every 6`` on 30
+    learned classroom SDFs (15 held-out pairs, fine + coarse, 64³): band 0.03, no sign differs
+    from the dense grid and the crossing values are equal, with 18 % of the grid queried
     (8–30 %), 4.8× faster than dense; band 0.02: one grid point's sign differs (a one-voxel
     speck), 15 % queried, 5.9×. (The dilated-band method before it queried ~45 %.)
     """
-    from scipy.ndimage import map_coordinates
-
     r = resolution
     axis = np.linspace(-bound, bound, r, dtype=np.float32)
-    nested = stride > 1 and (r - 1) % stride == 0
-    rc = (r - 1) // stride + 1 if nested else max(2, -(-(r - 1) // stride) + 1)
-    coarse_values = evaluate_grid(fn, rc, bound)
-    pos = (axis + bound) / (2 * bound) * (rc - 1)                         # fine axis in coarse units
-    i, j, k = np.meshgrid(pos, pos, pos, indexing="ij")
-    values = map_coordinates(coarse_values, [i.ravel(), j.ravel(), k.ravel()], order=1,
-                             mode="nearest").astype(np.float32).reshape(r, r, r)
+    hierarchical = r >= HIERARCHY_FROM
+    if hierarchical:
+        rc = (r + 1) // 2
+        coarse_values, coarse_fraction = evaluate_grid_narrow_band(
+            fn, rc, bound, band, stride, level, fine_band_cells)
+        n_exact = coarse_fraction * rc ** 3
+        nested = False
+        seed_band = fine_band_cells * 2 * bound / (r - 1)
+    else:
+        nested = stride > 1 and (r - 1) % stride == 0
+        rc = (r - 1) // stride + 1 if nested else max(2, -(-(r - 1) // stride) + 1)
+        coarse_values = evaluate_grid(fn, rc, bound)
+        n_exact = rc ** 3                   # the coarse pass, nested in the fine grid or not
+        seed_band = band
+    values = upsample_trilinear(coarse_values, r)
     exact = np.zeros((r, r, r), bool)
-    n_exact = rc ** 3                       # the coarse pass, nested in the fine grid or not
     if nested:
         values[::stride, ::stride, ::stride] = coarse_values
         exact[::stride, ::stride, ::stride] = True
-    wanted = np.abs(values - level) < band
+    wanted = np.abs(values - level) < seed_band
     while True:
         wanted |= _crossing_corners(values, level)
         wanted &= ~exact
