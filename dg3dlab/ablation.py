@@ -358,9 +358,20 @@ def _stored(out: Path, row: str, seed: int, identity: dict) -> dict | None:
     path = out / "runs" / f"{row}-s{seed}" / "result.json"
     if path.exists():
         stored = json.loads(path.read_text())
-        if stored.get("identity") == identity:
+        if _with_new_fields(stored.get("identity"), identity) == identity:
             return stored
     return None
+
+
+def _with_new_fields(stored: dict | None, identity: dict) -> dict | None:
+    """A stored identity with the config fields added since it was written filled in at their
+    defaults: each such field (``pixel_aligned``, ``transport_anchors``, ``image_size``) was added
+    with the default that reproduces what ran before it existed."""
+    if not stored or "config" not in stored:
+        return stored
+    defaults = asdict(AblationConfig())
+    missing = {k: defaults[k] for k in identity["config"] if k not in stored["config"] and k in defaults}
+    return {**stored, "config": {**stored["config"], **missing}}
 
 
 def _run_and_store(row, seed, vae, held, cfg, data_root, out, identity, device, progress) -> dict:

@@ -206,6 +206,29 @@ def format_summary(result: dict) -> str:
     return "\n".join(lines)
 
 
+def format_markdown(result: dict) -> str:
+    """The README's performance tables from a bench result: every row against its same-run
+    baseline, then the targets (``dg3dlab bench --markdown PATH``)."""
+    def ms(seconds: float) -> str:
+        return f"{seconds:.2f} s" if seconds >= 1 else f"{seconds * 1e3:.1f} ms"
+
+    lines = [f"`{result.get('command', 'dg3dlab bench')}` at commit {result.get('commit', '?')} on "
+             f"{result.get('machine', '?')}: matmul peak fp32 "
+             f"{result['matmul_peak_flops']['fp32'] / 1e9:.0f} GFLOP/s, bf16 "
+             f"{result['matmul_peak_flops']['bf16'] / 1e9:.3g} GFLOP/s; training runs in "
+             f"{result['training_precision']}; {result['seconds']:.0f} s in all.", "",
+             "| what | time | baseline (same run) | ratio |", "|---|---|---|---|"]
+    for r in result["rows"]:
+        lines.append(f"| {r['name']} | {ms(r['seconds'])} | {r['baseline']} {ms(r['baseline_seconds'])} "
+                     f"| {r['speedup']:.2f}× |")
+    lines += ["", "| target (this machine) | measured | met |", "|---|---|---|"]
+    for k, t in result["targets"].items():
+        v = t["value"]
+        met = "n/a" if t["met"] is None else ("yes" if t["met"] else "**no**")
+        lines.append(f"| `{k}` {t['target']} | {'n/a' if v is None else f'{v:.4g}'} | {met} |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_bench(result: dict, path) -> None:
     """Speed-ups over the in-run baselines (left) and cost vs M and N, log-log (right)."""
     import matplotlib

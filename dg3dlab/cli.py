@@ -375,12 +375,14 @@ def cmd_ablate(args) -> int:
     from ._provenance import git_commit, machine
     from .ablation import ABLATION_PRESETS, ROWS, run_ablation
     from .errors import UsageError
+    from .refiner import VARIANTS
     from .train import build_vae_from_checkpoint
 
     rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows else list(ROWS)
-    unknown = [r for r in rows if r not in ROWS]
+    known = list(ROWS) + [v for v in VARIANTS if v not in ROWS]   # any variant can be a row
+    unknown = [r for r in rows if r not in known]
     if unknown:
-        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)}")
+        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)}")
     out = Path(args.out)
     if args.report_only:
         from .ablation import rewrite_report
@@ -443,7 +445,7 @@ def cmd_bench(args) -> int:
 
     from ._atomic import atomic_write_text
     from ._provenance import git_commit, machine
-    from .bench import format_summary, plot_bench, run_full_bench
+    from .bench import format_markdown, format_summary, plot_bench, run_full_bench
 
     result = run_full_bench(quick=args.quick, progress=not args.json)
     result.update({"command": "dg3dlab " + " ".join(shlex.quote(a) for a in args.argv),
@@ -453,6 +455,8 @@ def cmd_bench(args) -> int:
         atomic_write_text(args.out, json.dumps(result, indent=1))
     if args.plot:
         plot_bench(result, args.plot)
+    if args.markdown:
+        atomic_write_text(args.markdown, format_markdown(result))
     print(json.dumps(result) if args.json else format_summary(result))
     return 0
 
@@ -641,6 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--out", default=None, help="also write the JSON here")
     s.add_argument("--plot", default=None, type=_png_path, help="write a PNG of speed-ups and scaling here")
+    s.add_argument("--markdown", default=None, help="write the README's tables (Markdown) here")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("info", help="versions and backends in use")

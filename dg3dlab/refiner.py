@@ -13,6 +13,7 @@ Variants are the paper's ablations (Table 2), each a flag of :class:`FlowTrainCo
 ``no-pixel``    the paper's image pathway alone: cross-attention to the patch tokens, no
                 pixel-aligned features (what the classroom ``full`` was until it was measured)
 ``fixed-anchors``  the paper's state: tokens only, decoded at the coarse query points
+``anchor-transport``  the reverse, for a base without it (the ablation's): the anchors move too
 ==============  ===================================================================================
 
 **Pixel-aligned image features** (``pixel_aligned``, our addition, on in the classroom and smoke
@@ -117,6 +118,9 @@ VARIANTS: dict[str, dict] = {
     "ot": {"strategy": "ot"},
     "no-pixel": {"pixel_aligned": False},
     "fixed-anchors": {"transport_anchors": False},
+    # Ours on top of a preset without it (the ablation's base is the paper's state): the flow
+    # carries the anchors too. A no-op over the classroom preset, which already has it.
+    "anchor-transport": {"transport_anchors": True},
 }
 
 

@@ -157,3 +157,24 @@ def test_a_failing_job_in_a_worker_is_reported_as_in_one_process(smoke_pairs, sm
         run_ablation(tmp_path, vae, smoke_pairs, CFG, [0], ["full", "no-image"], progress=False,
                      workers=2)
     assert stale.read_bytes() == b"not a checkpoint"      # left for the user to look at
+
+
+def test_a_result_stored_before_a_config_field_existed_is_reused_at_its_default(tmp_path):
+    """results/ablation-classroom was written before ``pixel_aligned`` / ``transport_anchors`` /
+    ``image_size`` existed; at their defaults (what ran then) its rows are reused, otherwise not."""
+    import json
+    from dataclasses import asdict, replace
+
+    from dg3dlab.ablation import AblationConfig, _stored
+
+    cfg = AblationConfig()
+    old_config = {k: v for k, v in asdict(cfg).items()
+                  if k not in ("pixel_aligned", "transport_anchors", "image_size")}
+    identity = lambda c: {"config": asdict(c), "vae_sha256": "abc", "data": "/d", "features": "FD-HOG"}
+    folder = tmp_path / "runs" / "full-s0"
+    folder.mkdir(parents=True)
+    stored = {"row": "full", "identity": {**identity(cfg), "config": old_config}}
+    (folder / "result.json").write_text(json.dumps(stored))
+    assert _stored(tmp_path, "full", 0, identity(cfg)) == stored
+    assert _stored(tmp_path, "full", 0, identity(replace(cfg, transport_anchors=True))) is None
+    assert _stored(tmp_path, "full", 0, {**identity(cfg), "vae_sha256": "other"}) is None

@@ -54,3 +54,19 @@ def test_decoder_flops_per_query_match_the_closed_form():
                              chunk=4096)
     pts = (torch.rand(4096, 3) - 0.5).numpy()
     assert count_flops(lambda: sdf(pts)) == 4096 * per_query + 2 * 2 * m * w * w
+
+
+def test_markdown_tables_come_from_the_result():
+    from dg3dlab.bench import format_markdown
+
+    row = BenchRow("nn 2048 into 20480", 0.004, "torch.cdist", 0.4, 2048)
+    result = {"rows": [row.as_dict()], "matmul_peak_flops": {"fp32": 1.2e11, "bf16": 1.2e9},
+              "training_precision": "fp32", "seconds": 103.0, "command": "dg3dlab bench", "commit": "abc1234",
+              "machine": "x86_64 2 cores",
+              "targets": {"nn_match_ms": {"target": "<= 10", "value": 4.0, "met": True},
+                          "grid_decode_points_per_s": {"target": ">= 1e+06", "value": 9.6e5, "met": False}}}
+    text = format_markdown(result)
+    assert "| nn 2048 into 20480 | 4.0 ms | torch.cdist 400.0 ms | 100.00× |" in text
+    assert "| `nn_match_ms` <= 10 | 4 | yes |" in text
+    assert "| `grid_decode_points_per_s` >= 1e+06 | 9.6e+05 | **no** |" in text
+    assert "commit abc1234" in text and "fp32 120 GFLOP/s, bf16 1.2 GFLOP/s" in text

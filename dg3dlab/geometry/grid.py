@@ -115,7 +115,9 @@ def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution
     learned classroom SDFs (15 held-out pairs, fine + coarse, 64³): band 0.03, no sign differs
     from the dense grid and the crossing values are equal, with 18 % of the grid queried
     (8–30 %), 4.8× faster than dense; band 0.02: one grid point's sign differs (a one-voxel
-    speck), 15 % queried, 5.9×. (The dilated-band method before it queried ~45 %.)
+    speck), 15 % queried, 5.9×. (The dilated-band method before it queried ~45 %.) At 128³
+    (``--resolution 128``), the same 30: no sign differs, 8.3 % queried (2.6–15 %), 10.9× faster
+    than dense; a seed band of 0.5 cells let one grid point differ on a studded brick.
     """
     r = resolution
     axis = np.linspace(-bound, bound, r, dtype=np.float32)
@@ -187,7 +189,8 @@ def sdf_to_mesh(sdf: Callable[[np.ndarray], np.ndarray], resolution: int = 64,
     """Evaluate an SDF on a grid and mesh its zero level set.
 
     ``narrow_band`` (e.g. ``DEFAULT_NARROW_BAND``): evaluate exactly only near the surface
-    (:func:`evaluate_grid_narrow_band`) — ~5× fewer queries for a learned decoder at 64³.
+    (:func:`evaluate_grid_narrow_band`) — ~5× fewer queries for a learned decoder at 64³,
+    ~12× at 128³.
     """
     if narrow_band:
         values, _ = evaluate_grid_narrow_band(sdf, resolution, bound, band=narrow_band,

@@ -247,10 +247,11 @@ class VecSetVAE(nn.Module):
 
         Cost: every query point runs one cross-attention block and the head, ≈ 13·W² + 2·M·W
         multiply-adds (275 k for the classroom local decoder: 549 kFLOP, counted in
-        ``tests/test_bench.py``) — compute-bound: ~65 k queries/s in fp32 on 2 cores of a
-        2 GHz AVX-512 Xeon, so a dense 64³ grid (262,144 points) takes ~4 s and the narrow
-        band (``evaluate_grid_narrow_band``) about a fifth of that (``dg3dlab bench``). Chunks of a few thousand points keep the
-        (chunk, 4W) MLP activations in cache and are faster than large ones.
+        ``tests/test_bench.py``) — compute-bound: ~100 k queries/s in fp32 on 2 cores (a 2 GHz
+        AVX-512 Xeon, an AVX2 EPYC), so a dense 64³ grid (262,144 points) takes ~2.5 s and the
+        narrow band (``evaluate_grid_narrow_band``) about a fifth of that, a 128³ one about a
+        tenth (``dg3dlab bench``). Chunks of a few thousand points keep the (chunk, 4W) MLP
+        activations in cache and are faster than large ones.
         ``bf16=True`` runs the queries under bfloat16 autocast (~2.4× faster on CPUs with
         AMX/AVX-512-BF16; SDF errors ≤ 3e-3 on a fitted sphere): fine for previews.
         """
