@@ -410,6 +410,13 @@ def cmd_ablate(args) -> int:
                 "vae": _relative(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": _relative(root),
                 "device": args.device, "seconds_this_call": round(time.perf_counter() - t0, 1),
                 "machine": machine()}
+    previous = out / "manifest.json"   # a folder grown over several calls keeps every call's record
+    if previous.exists():
+        try:
+            earlier = json.loads(previous.read_text())
+            manifest["earlier_calls"] = earlier.pop("earlier_calls", []) + [earlier]
+        except ValueError:
+            pass
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1))
     print((out / "ablation.md").read_text())
     print(f"{out}: ablation.json, ablation.csv, ablation.md, bars.png, curves.png")

@@ -178,3 +178,20 @@ def test_a_result_stored_before_a_config_field_existed_is_reused_at_its_default(
     assert _stored(tmp_path, "full", 0, identity(cfg)) == stored
     assert _stored(tmp_path, "full", 0, identity(replace(cfg, transport_anchors=True))) is None
     assert _stored(tmp_path, "full", 0, {**identity(cfg), "vae_sha256": "other"}) is None
+
+
+def test_a_variant_is_a_row_and_every_call_stays_in_the_manifest(smoke_suite, tmp_path):
+    """``--rows`` takes any variant (here one not in the default rows), and a folder grown over
+    several calls keeps each call's record under ``earlier_calls``."""
+    import shutil
+
+    out = tmp_path / "grown"
+    shutil.copytree(smoke_suite, out)
+    first = json.loads((out / "manifest.json").read_text())
+    assert "anchor-transport" not in ROWS
+    assert main(["ablate", "--preset", "smoke", "--seeds", "1", "--out", str(out),
+                 "--rows", "coarse,anchor-transport", "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["rows"] == ["coarse", "anchor-transport"]
+    assert manifest["earlier_calls"] == [first]
+    assert "| `anchor-transport` |" in (out / "ablation.md").read_text()
