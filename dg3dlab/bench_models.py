@@ -95,14 +95,12 @@ def _dit_step_fn(bf16: bool):
 
 def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow], dict]:
     """Classroom VAE and DiT steps (batch 8, bf16 autocast as trained) vs fp32; MFU of each."""
-    from .hardware import training_precision
+    from .hardware import native_bf16, training_precision
 
     torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
     rows, mfu = [], {}
-    from .hardware import native_bf16
-
     repeat = 2 if quick else 3
-    emulated = not native_bf16("cpu")   # emulated bf16 steps take 10–40× longer: time one
+    emulated = not native_bf16("cpu")   # an emulated bf16 step took 13× an fp32 one: time one
     for name, make in (("VAE", _vae_step_fn), ("DiT", _dit_step_fn)):
         step16, fb16 = make(True)
         if not emulated:
@@ -162,7 +160,7 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     repeat = 1 if quick else 2
     fp32, bf16 = model.sdf_function(z, anchors), model.sdf_function(z, anchors, bf16=True)
     t32 = best_of(lambda: fp32(pts), repeat)
-    # emulated bf16 is ~7× slower than fp32: timed on an eighth of the grid, scaled to all of it
+    # emulated bf16 was 8× slower than fp32: timed on an eighth of the grid, scaled to all of it
     sub = pts if native_bf16("cpu") else pts[:len(pts) // 8]
     t16 = best_of(lambda: bf16(sub), repeat) * len(pts) / len(sub)
     res = round(len(pts) ** (1 / 3))

@@ -70,10 +70,12 @@ def test_vae_trains_the_same_on_two_processes_as_on_one(smoke_pairs, tmp_path):
     args = ["train-vae", "--preset", "smoke", "--steps", "6", "--data", str(smoke_pairs), "--quiet"]
     _single(args + ["--out", "one/vae.pt"], tmp_path)
     _torchrun(args + ["--out", "two/vae.pt"], tmp_path)
-    _assert_same_weights(tmp_path / "one/vae.pt", tmp_path / "two/vae.pt", "vae", atol=1e-5)
+    # Two processes sum the gradients in another order than one: after 6 Adam steps the weights
+    # were ≤ 1e-5 apart on an AVX-512 Xeon and 1.06e-5 on an AVX2 EPYC (other kernels).
+    _assert_same_weights(tmp_path / "one/vae.pt", tmp_path / "two/vae.pt", "vae", atol=3e-5)
     manifest = (tmp_path / "two/vae.manifest.json").read_text()
     assert '"processes": 2' in manifest
-    # and the test can fail: a different step count gives different weights
+    # and the test can fail: one step fewer moves the weights by ~1e-3 (measured), 30× that
     _single(args[:4] + ["5"] + args[5:] + ["--out", "five/vae.pt"], tmp_path)
     ref = load_checkpoint(tmp_path / "two/vae.pt", "vae")["model"]
     assert _changed(tmp_path / "five/vae.pt", "vae", ref) > 1e-4

@@ -270,7 +270,7 @@ class VecSetVAE(nn.Module):
             order = None
             if self.local and len(xyz) > chunk:
                 # A chunk of nearby queries reads few tokens (the dense logits shrink to them):
-                # in Morton order ~50 of 256 at 64³, in the grid's raster order ~145 (1.26×).
+                # in Morton order ~50 of 256 at 64³, in the grid's raster order ~145 (1.13× in fp32).
                 order = morton_order(xyz, bits=6)
                 xyz = xyz[order]
             pts = torch.as_tensor(xyz).to(param.device, param.dtype)             # (P, 3)
