@@ -60,6 +60,7 @@ from .refiner import (FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, set_
 
 ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
+KNOWN_ROWS = ROWS + tuple(v for v in VARIANTS if v not in ROWS)   # any variant can be a row
 SEED_FREE_ROWS = ("coarse", "no-train")   # run once; every seed reuses the first seed's result
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
@@ -287,9 +288,9 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     from .viz.ablation_report import write_report
 
     # A row of one's own: add it to dg3dlab.refiner.VARIANTS (a dict of FlowTrainConfig fields).
-    unknown = [r for r in rows if r not in ROWS and r not in VARIANTS]
+    unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown:
-        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(ROWS)} "
+        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(KNOWN_ROWS)} "
                          "or add one to dg3dlab.refiner.VARIANTS")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -370,7 +371,7 @@ def _with_new_fields(stored: dict | None, identity: dict) -> dict | None:
     if not stored or "config" not in stored:
         return stored
     defaults = asdict(AblationConfig())
-    missing = {k: defaults[k] for k in identity["config"] if k not in stored["config"] and k in defaults}
+    missing = {k: defaults[k] for k in identity["config"] if k not in stored["config"]}
     return {**stored, "config": {**stored["config"], **missing}}
 
 

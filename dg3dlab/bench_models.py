@@ -179,8 +179,9 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     bound = peaks["fp32"] / flops_per_query
     band = {}
     for r in ((64,) if quick else (64, 128)):
-        seconds = best_of(lambda: evaluate_grid_narrow_band(fp32, r), repeat)
-        _, fraction = evaluate_grid_narrow_band(fp32, r)
+        fractions = []
+        seconds = best_of(lambda: fractions.append(evaluate_grid_narrow_band(fp32, r)[1]), repeat)
+        fraction = fractions[-1]
         dense_seconds = r ** 3 * t32 / len(pts)          # at the dense fp32 rate measured above
         band[str(r)] = {"seconds": seconds, "exact_fraction": fraction,
                         "grid_points_per_s": r ** 3 / seconds, "dense_seconds": dense_seconds}

@@ -373,16 +373,14 @@ def cmd_ablate(args) -> int:
 
     from ._atomic import atomic_write_text
     from ._provenance import git_commit, machine
-    from .ablation import ABLATION_PRESETS, ROWS, run_ablation
+    from .ablation import ABLATION_PRESETS, KNOWN_ROWS, ROWS, run_ablation
     from .errors import UsageError
-    from .refiner import VARIANTS
     from .train import build_vae_from_checkpoint
 
     rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows else list(ROWS)
-    known = list(ROWS) + [v for v in VARIANTS if v not in ROWS]   # any variant can be a row
-    unknown = [r for r in rows if r not in known]
+    unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown:
-        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)}")
+        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(KNOWN_ROWS)}")
     out = Path(args.out)
     if args.report_only:
         from .ablation import rewrite_report

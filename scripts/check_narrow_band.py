@@ -18,8 +18,8 @@ import numpy as np
 from dg3dlab.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
-from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, _crossing_corners,
-                                   evaluate_grid, evaluate_grid_narrow_band)
+from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, HIERARCHY_FROM,
+                                   _crossing_corners, evaluate_grid, evaluate_grid_narrow_band)
 from dg3dlab.train import build_vae_from_checkpoint
 
 
@@ -54,7 +54,7 @@ def main() -> None:
               f"  signs differing so far {signs}", flush=True)
     f = np.array(fractions)
     print(f"{len(f)} latents ({len(f) // 2} held-out pairs, fine + coarse), {args.resolution}^3, band {args.band}"
-          f" (fine band {args.fine_band_cells} cells from 96^3 on):"
+          f" (fine band {args.fine_band_cells} cells from {HIERARCHY_FROM}^3 on):"
           f" {signs} signs differ from the dense grid; largest difference at crossing corners {worst:.2g};"
           f" queried {f.mean():.3f} of the grid (min {f.min():.3f}, max {f.max():.3f});"
           f" dense {t_dense:.1f} s, narrow band {t_band:.1f} s ({t_dense / t_band:.2f}x)")
