@@ -60,8 +60,14 @@ from .refiner import (FLOW_TRAIN_PRESETS, VARIANTS, Refiner, build_refiner, set_
 
 ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
-KNOWN_ROWS = ROWS + tuple(v for v in VARIANTS if v not in ROWS)   # any variant can be a row
 SEED_FREE_ROWS = ("coarse", "no-train")   # run once; every seed reuses the first seed's result
+
+
+def known_rows() -> tuple[str, ...]:
+    """Every row a suite can run: the default ones, then any variant — read at call time, since a
+    notebook may add a row of its own to ``VARIANTS``."""
+    return ROWS + tuple(v for v in VARIANTS if v not in ROWS)
+
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
 PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
@@ -288,9 +294,10 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     from .viz.ablation_report import write_report
 
     # A row of one's own: add it to dg3dlab.refiner.VARIANTS (a dict of FlowTrainConfig fields).
-    unknown = [r for r in rows if r not in KNOWN_ROWS]
+    known = known_rows()
+    unknown = [r for r in rows if r not in known]
     if unknown:
-        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(KNOWN_ROWS)} "
+        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)} "
                          "or add one to dg3dlab.refiner.VARIANTS")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -373,14 +373,15 @@ def cmd_ablate(args) -> int:
 
     from ._atomic import atomic_write_text
     from ._provenance import git_commit, machine
-    from .ablation import ABLATION_PRESETS, KNOWN_ROWS, ROWS, run_ablation
+    from .ablation import ABLATION_PRESETS, ROWS, known_rows, run_ablation
     from .errors import UsageError
     from .train import build_vae_from_checkpoint
 
     rows = [r.strip() for r in args.rows.split(",") if r.strip()] if args.rows else list(ROWS)
-    unknown = [r for r in rows if r not in KNOWN_ROWS]
+    known = known_rows()
+    unknown = [r for r in rows if r not in known]
     if unknown:
-        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(KNOWN_ROWS)}")
+        raise UsageError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)}")
     out = Path(args.out)
     if args.report_only:
         from .ablation import rewrite_report
