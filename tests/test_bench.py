@@ -40,15 +40,16 @@ def test_summary_reports_targets_met_and_missed():
 def test_decoder_flops_per_query_match_the_closed_form():
     """The arithmetic bound `dg3dlab bench` reports rests on this count: per query, the
     Fourier-embedded position's projection, the local block (q/out/offset projections, dense
-    logits and read over all M tokens, the k-neighbour centre), its MLP and the SDF head; per
+    logits and read over all M tokens, the anchors read with them as 3 more value channels per
+    head), its MLP and the SDF head; per
     chunk, the tokens' key and value projections."""
     from dg3dlab.models.vae import build_vae
 
     model = build_vae("classroom").eval()
     cfg = model.config
-    w, m, h, k = cfg.width, cfg.n_tokens, cfg.heads, cfg.decoder_neighbours
+    w, m, h = cfg.width, cfg.n_tokens, cfg.heads
     e, e_off = model.embed.out_dim, model.query_cross.offset_embed.out_dim
-    per_query = 2 * (e * w + w * w + m * w + k * 3 * h + m * w + w * w + h * e_off * w
+    per_query = 2 * (e * w + w * w + m * w + m * (w + 3 * h) + w * w + h * e_off * w
                      + 2 * 4 * w * w + w * w + w)
     sdf = model.sdf_function(torch.randn(1, m, cfg.latent_channels), torch.rand(1, m, 3) - 0.5,
                              chunk=4096)

@@ -291,3 +291,8 @@ def test_local_attention_equals_the_masked_reference():
         block.masked_reference = True
         torch.testing.assert_close(sparse_path, block(x[:1], q[:1], tokens[:1], anchors[:1]),
                                    atol=1e-4, rtol=1e-4)
+        # under bf16 autocast the weights and centres stay fp32 (bf16 ones: 0.073 here)
+        block.masked_reference = False
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            rounded = block(x[:1], q[:1], tokens[:1], anchors[:1]).float()
+        assert float((rounded - sparse_path).norm() / sparse_path.norm()) < 0.03

@@ -113,21 +113,21 @@ def knn_mask(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tenso
 def knn_index(queries: torch.Tensor, points: torch.Tensor, k: int) -> torch.Tensor:
     """(B, Q, 3), (B, N, 3) → (B, Q, k) long: each query's k nearest points, in no set order.
 
-    On a CPU a scipy cKDTree per batch item (2× faster than ``cdist`` + ``topk`` at Q = 16 384,
-    N = 256, k = 16 on 2 cores); elsewhere the brute-force torch version, which stays on the device.
+    On a CPU a k-d tree per batch item (pykdtree: 2.8× faster than ``cdist`` + ``topk`` at
+    Q = 16 384, N = 256, k = 16 on 2 cores); elsewhere the brute-force torch version, which
+    stays on the device.
     """
     k = min(k, points.shape[1])
     if queries.device.type != "cpu":
         d = torch.cdist(queries.float(), points.float())                        # (B, Q, N)
         return d.topk(k, dim=-1, largest=False).indices                         # (B, Q, k)
-    from dg3dlab.geometry.neighbours import nearest
+    from dg3dlab.geometry.neighbours import nearest_index
 
     q = queries.detach().float().numpy()
     p = points.detach().float().numpy()
     index = np.empty(q.shape[:2] + (k,), dtype=np.int64)                        # (B, Q, k)
     for b in range(len(q)):
-        _, found = nearest(p[b], q[b], k)
-        index[b] = np.asarray(found).reshape(len(q[b]), k)
+        index[b] = nearest_index(p[b], q[b], k).reshape(len(q[b]), k)
     return torch.from_numpy(index)                                              # (B, Q, k)
 
 
@@ -186,21 +186,27 @@ class LocalCrossAttentionBlock(nn.Module):
         if b == 1 and not torch.is_grad_enabled():
             # Decoding a grid: a chunk of nearby queries reads only some of the M tokens
             # (~100 of 256 for a 64³ slab); the dense matmuls need only those columns.
-            used, near = torch.unique(near, return_inverse=True)                # (U,), (1, Q, k)
+            # (a count per token: 3× cheaper than torch.unique's sort of all Q·k indices)
+            read_by = torch.bincount(near.view(-1), minlength=anchors.shape[1]) > 0  # (M,)
+            used = read_by.nonzero().view(-1)                                   # (U,)
+            near = (read_by.cumsum(0) - 1)[near]                                # (1, Q, k) into used
             keys, values, anchors = keys[:, :, used], values[:, :, used], anchors[:, used]
-        logits = (query * c ** -0.5) @ keys.transpose(-1, -2)                   # (B, H, Q, M)
+        logits = query @ (keys * c ** -0.5).transpose(-1, -2)                   # (B, H, Q, M)
         columns = near[:, None].expand(-1, h, -1, -1)                           # (B, H, Q, k)
         weights = logits.gather(-1, columns).float().softmax(-1)                # (B, H, Q, k)
-        if torch.is_grad_enabled():
-            sparse = torch.zeros_like(logits)                                   # (B, H, Q, M)
+        if torch.is_grad_enabled() or logits.dtype != torch.float32:
+            sparse = logits.new_zeros(logits.shape, dtype=torch.float32)        # (B, H, Q, M)
         else:   # reuse the logits' memory: a fresh (H, Q, M) buffer costs page faults
             sparse = logits.zero_()                                             # (B, H, Q, M)
-        sparse = sparse.scatter_(-1, columns, weights.to(logits.dtype))         # (B, H, Q, M)
-        read = sparse @ values                                                  # (B, H, Q, c)
-        near_xyz = torch.gather(anchors.float()[:, None].expand(-1, q_count, -1, -1), 2,
-                                near[..., None].expand(-1, -1, -1, 3))          # (B, Q, k, 3)
-        centre = torch.einsum("bhqk,bqkd->bhqd", weights, near_xyz)             # (B, H, Q, 3)
-        return read, centre
+        sparse = sparse.scatter_(-1, columns, weights)                          # (B, H, Q, M)
+        with torch.autocast(query.device.type, enabled=False):
+            # The anchors ride along as 3 more value channels: one matmul reads both, in fp32
+            # also under bf16 autocast (bf16 weights and centres, ~2e-3 off — 1 rad at the top
+            # offset frequency — made a bf16 block's output error 4.4× larger: tested).
+            carried = torch.cat([values.float(),
+                                 anchors.float()[:, None].expand(-1, h, -1, -1)], -1)  # (B, H, M, c+3)
+            read = sparse @ carried                                             # (B, H, Q, c+3)
+        return read[..., :c], read[..., c:]
 
     def attend_masked(self, query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
                       query_xyz: torch.Tensor, anchors: torch.Tensor
@@ -231,8 +237,10 @@ class LocalCrossAttentionBlock(nn.Module):
         else:
             read, centre = self.attend(query, keys, values, query_xyz, anchors, near)  # (B, H, Q, c), (B, H, Q, 3)
         read = read.transpose(1, 2).reshape(b, q_count, width)                  # (B, Q, C)
-        offset = (query_xyz[:, None].float() - centre) * self.offset_scale      # (B, H, Q, 3)
-        offset = self.offset_embed(offset).transpose(1, 2).flatten(2)           # (B, Q, H·E)
+        centre = centre.transpose(1, 2)                                         # (B, Q, H, 3)
+        # embedded in (Q, H) order: the (Q, H·E) features need no transposed copy (2× faster)
+        offset = (query_xyz[:, :, None].float() - centre) * self.offset_scale   # (B, Q, H, 3)
+        offset = self.offset_embed(offset).flatten(2)                           # (B, Q, H·E)
         x = x + self.out_proj(read) + self.offset_proj(offset)                  # (B, Q, C)
         x = x + self.mlp(self.norm_mlp(x))                                      # (B, Q, C)
         return x                                                                # (B, Q, C)
