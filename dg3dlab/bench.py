@@ -82,12 +82,14 @@ def bench_mesh_sdf(quick: bool) -> list[BenchRow]:
     uniform = rng.uniform(-0.5, 0.5, (n, 3))
     near = mesh.sample(n, seed=0) + rng.normal(0, 0.01, (n, 3))
     sdf = MeshSDF(mesh)
-    sub = uniform[:1000]
+    sub = uniform[:200 if quick else 1000]
+    # trimesh's one-time set-up for a mesh (~1 s: its caches) is left out, as MeshSDF's build is
+    trimesh.proximity.signed_distance(mesh, sub[:1])
     t_trimesh = best_of(lambda: trimesh.proximity.signed_distance(mesh, sub), repeat=1) * (n / len(sub))
     rows = [BenchRow(f"mesh sdf, {n // 1000}k uniform queries, 104k faces", best_of(lambda: sdf(uniform)),
-                     "trimesh.proximity (extrapolated from 1k)", t_trimesh, n),
+                     f"trimesh.proximity (extrapolated from {len(sub)})", t_trimesh, n),
             BenchRow(f"mesh sdf, {n // 1000}k near-surface queries", best_of(lambda: sdf(near)),
-                     "trimesh.proximity (extrapolated from 1k)", t_trimesh, n)]
+                     f"trimesh.proximity (extrapolated from {len(sub)})", t_trimesh, n)]
     unsorted = _unsorted_distance(sdf, uniform)
     rows.append(BenchRow("mesh distance, Morton-sorted queries", best_of(lambda: sdf.unsigned(uniform)),
                          "same, unsorted", unsorted, n))
@@ -184,7 +186,8 @@ def format_summary(result: dict) -> str:
                  f"({result['threads']} threads); native bf16: {'yes' if result['native_bf16'] else 'no'}, "
                  f"so training runs in {result['training_precision']}")
     for name, d in result["train_detail"].items():
-        lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {d['mfu_bf16']:.3f}, "
+        bf16 = "not timed (emulated)" if d["mfu_bf16"] is None else f"{d['mfu_bf16']:.3f}"
+        lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {bf16}, "
                      f"fp32 {d['mfu_fp32']:.3f} (training uses {d.get('precision_used', 'bf16')})")
     d = result.get("decode_detail")
     if d:

@@ -100,21 +100,26 @@ def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow]
     torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
     rows, mfu = [], {}
     repeat = 2 if quick else 3
-    emulated = not native_bf16("cpu")   # an emulated bf16 step took 13× an fp32 one: time one
+    emulated = not native_bf16("cpu")   # an emulated bf16 step took 13× an fp32 one: time one;
+    # --quick skips it there (18 of its 50 s on an AVX2 EPYC); training does not use it anyway
+    time_bf16 = not (quick and emulated)
     for name, make in (("VAE", _vae_step_fn), ("DiT", _dit_step_fn)):
-        step16, fb16 = make(True)
-        if not emulated:
-            step16()                                                  # warm-up
-        t16 = best_of(step16, 1 if emulated else repeat)
+        t16 = None
+        if time_bf16:
+            step16, fb16 = make(True)
+            if not emulated:
+                step16()                                              # warm-up
+            t16 = best_of(step16, 1 if emulated else repeat)
         step32, fb32 = make(False)
         step32()
         t32 = best_of(step32, repeat)
         flops = count_flops(fb32)
-        rows.append(BenchRow(f"{name} classroom train step, bf16 autocast", t16, "fp32", t32, 1))
+        if t16 is not None:
+            rows.append(BenchRow(f"{name} classroom train step, bf16 autocast", t16, "fp32", t32, 1))
         used = training_precision("cpu", True)
         mfu[name] = {"flops_per_step": flops, "bf16_seconds": t16, "fp32_seconds": t32,
-                     "mfu_bf16": flops / t16 / peaks["bf16"], "mfu_fp32": flops / t32 / peaks["fp32"],
-                     "precision_used": used}
+                     "mfu_bf16": None if t16 is None else flops / t16 / peaks["bf16"],
+                     "mfu_fp32": flops / t32 / peaks["fp32"], "precision_used": used}
         mfu[name]["mfu_used"] = mfu[name][f"mfu_{used}"]
     # The MFU that counts is the one of the precision training really uses on this machine: an
     # emulated bf16 step can look "efficient" against an emulated (slow) bf16 peak yet be slower.

@@ -35,6 +35,9 @@ def test_summary_reports_targets_met_and_missed():
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
     assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
     assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_points_per_s"}
+    # --quick on a CPU without native bf16 does not time the (emulated, unused) bf16 step
+    result["train_detail"]["VAE"]["mfu_bf16"] = None
+    assert "MFU bf16 not timed (emulated), fp32 0.200" in format_summary(result)
 
 
 def test_decoder_flops_per_query_match_the_closed_form():
