@@ -46,8 +46,12 @@ def save_checkpoint(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike, kind: str, map_location: str | torch.device = "cpu",
-                    ) -> dict[str, Any]:
-    """Read and verify a checkpoint of ``kind``; raise CheckpointError with one line if unusable."""
+                    required: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Read and verify a checkpoint of ``kind`` holding the ``required`` entries; raise
+    CheckpointError with one line if unusable (UsageError for a device torch cannot use)."""
+    from .hardware import check_device
+
+    check_device(str(map_location))
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
@@ -63,6 +67,10 @@ def load_checkpoint(path: str | os.PathLike, kind: str, map_location: str | torc
         raise CheckpointError(f"{path}: checkpoint format {payload.get('format')}, expected {CHECKPOINT_FORMAT}")
     if _digest(payload["model"]) != payload.get("model_sha256"):
         raise CheckpointError(f"{path}: weights do not match their checksum (damaged file)")
+    missing = [key for key in required if key not in payload]
+    if missing:
+        raise CheckpointError(f"{path}: this {kind} checkpoint lacks {', '.join(missing)} "
+                              f"(made by another version of dg3dlab?)")
     return payload
 
 

@@ -56,7 +56,46 @@ def _png_path(text: str) -> str:
         raise argparse.ArgumentTypeError(f"a picture is written as PNG: {text} does not end in .png")
     if path.is_dir():
         raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name ending in .png")
+    _writable_parent(path, text)
     return text
+
+
+def _device(text: str) -> str:
+    """cpu, cuda or cuda:N — refused at once where torch cannot compute (no CUDA here, a typo)."""
+    from .errors import UsageError
+    from .hardware import check_device
+
+    try:
+        return check_device(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _output_file(text: str) -> str:
+    """A file to write at the end: refused up front when it could not be written (a folder
+    already there, or a plain file where one of its folders should be)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name")
+    _writable_parent(path, text)
+    return text
+
+
+def _output_dir(text: str) -> str:
+    """A folder to write into (made if missing): refused up front when a file is in the way."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a folder")
+    _writable_parent(path, text)
+    return text
+
+
+def _writable_parent(path: Path, text: str) -> None:
+    for parent in path.absolute().parents:   # the nearest one that exists must be a folder
+        if parent.exists():
+            if not parent.is_dir():
+                raise argparse.ArgumentTypeError(f"cannot write {text}: {parent} is a file, not a folder")
+            return
 
 
 MIN_GRID_RESOLUTION = 8   # below this marching cubes cannot show a shape
@@ -158,18 +197,20 @@ def cmd_demo(args) -> int:
 
 def _pairs_for(preset_name: str, n: int, seed: int, data: str | None, workers: int,
                quiet: bool, only_split: str | None = None) -> Path:
-    """The pair folder to use: ``data`` if given, else made (or reused) under runs/."""
+    """The pair folder to use: ``data`` if given (it must hold pairs), else made (or reused)
+    under runs/."""
     from .config import pair_preset
-    from .data.pairs import generate_pairs
+    from .data.pairs import generate_pairs, read_pair_manifest
 
+    if data:   # a folder named by the user must hold pairs: a typo must not start making them
+        read_pair_manifest(data)
+        return Path(data)
     # One folder per (preset, seed): pair i depends only on (seed, i), so a smaller or larger
     # request reuses every pair already made.
-    root = Path(data) if data else Path("runs") / f"pairs-{preset_name}-s{seed}"
+    root = Path("runs") / f"pairs-{preset_name}-s{seed}"
     manifest = root / "manifest.json"
-    if data and manifest.exists():
-        return root
     if manifest.exists():
-        held = json.loads(manifest.read_text())
+        held = read_pair_manifest(root)
         # Never shrink a folder's manifest: a smaller request (the lecture preset's 400 pairs in
         # the classroom preset's 800-pair folder) reuses it and reads only its first n pairs.
         if held["n"] >= n and held.get("only_split") in (None, only_split):
@@ -386,6 +427,8 @@ def cmd_ablate(args) -> int:
     if args.report_only:
         from .ablation import rewrite_report
 
+        if not (out / "manifest.json").is_file():
+            raise UsageError(f"{out}: no ablation run here (no manifest.json) to report on")
         rewrite_report(out)
         print((out / "ablation.md").read_text())
         return 0
@@ -498,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("pairs", help="make coarse–fine training pairs (cached, resumable)")
     s.add_argument("--n", type=_positive_int, required=True, help="number of pairs")
     s.add_argument("--seed", type=_seed, default=0, help="dataset seed (fixes shapes and split)")
-    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--out", required=True, type=_output_dir, help="output directory")
     s.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
                    help=f"degradation (default: {DEFAULT_DEGRADATION})")
     s.add_argument("--workers", type=_positive_int, default=1, help="processes")
@@ -508,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("degrade", help="make a coarse version of any mesh file")
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
-    s.add_argument("-o", "--output", required=True, help="output mesh (format from extension)")
+    s.add_argument("-o", "--output", required=True, type=_output_file, help="output mesh (format from extension)")
     s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION)
     s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--max-faces", type=_positive_int, default=2_000_000)
@@ -528,41 +571,41 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
     s.add_argument("--points", type=_positive_int, default=100_000)
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, type=_output_dir)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_curation_table)
 
     s = sub.add_parser("samples", help="regenerate data_samples/ (one pair per family)")
-    s.add_argument("--out", default="data_samples")
+    s.add_argument("--out", default="data_samples", type=_output_dir)
     s.add_argument("--seed", type=_seed, default=2025)
     s.set_defaults(func=cmd_samples)
 
     s = sub.add_parser("demo", help="run the pipeline on the shipped samples and write a picture")
     s.add_argument("--samples", default=None, help="samples folder (default: the shipped one)")
-    s.add_argument("--out", default="out/demo")
+    s.add_argument("--out", default="out/demo", type=_output_dir)
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("train-vae", help="train the VecSet VAE (checkpoints, --resume)")
     s.add_argument("--preset", choices=("smoke", "lecture", "classroom", "paper"), default="classroom")
-    s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--out", required=True, type=_output_file, help="weights checkpoint to write (state saved beside it)")
     s.add_argument("--steps", type=_positive_int, default=None, help="override the preset's steps")
     s.add_argument("--resume", action="store_true", help="continue from the saved state")
     s.add_argument("--init", default=None, metavar="CKPT",
                    help="warm-start from this VAE checkpoint's weights (fine-tuning; same architecture)")
     s.add_argument("--lr", type=_positive_float, default=None, help="override the preset's peak learning rate")
-    s.add_argument("--data", default=None, help="pair folder (default: made under runs/)")
-    s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: made under runs/)")
+    s.add_argument("--device", default="cpu", type=_device, help="cpu (default) or cuda")
     s.add_argument("--workers", type=_positive_int, default=2, help="processes for pair generation")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_vae)
 
     s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
-    s.add_argument("--data", default=None, help="pair folder (default: the checkpoint's, regenerated)")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the checkpoint's, made if missing)")
     s.add_argument("--resolution", type=_grid_resolution, default=64)
     s.add_argument("--points", type=_positive_int, default=100_000)
     s.add_argument("--max-shapes", type=_positive_int, default=None)
-    s.add_argument("--device", default="cpu")
+    s.add_argument("--device", default="cpu", type=_device)
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
@@ -583,19 +626,19 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--resolution", type=_grid_resolution, default=64, help="marching-cubes grid")
         s.add_argument("--seed", type=_seed, default=0)
         s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
-        s.add_argument("--device", default="cpu", help="cpu (default) or cuda")
+        s.add_argument("--device", default="cpu", type=_device, help="cpu (default) or cuda")
 
     from .refiner import FLOW_TRAIN_PRESETS, VARIANTS
 
     s = sub.add_parser("train-flow", help="train the flow refiner of one ablation variant")
     s.add_argument("--preset", choices=tuple(FLOW_TRAIN_PRESETS), default="classroom")
     s.add_argument("--variant", choices=tuple(VARIANTS), default="full")
-    s.add_argument("--out", required=True, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--out", required=True, type=_output_file, help="weights checkpoint to write (state saved beside it)")
     s.add_argument("--steps", type=_nonnegative_int, default=None, help="override the preset's steps (0: untrained)")
     s.add_argument("--resume", action="store_true")
     s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
-    s.add_argument("--data", default=None, help="pair folder (default: the VAE's, regenerated)")
-    s.add_argument("--device", default="cpu")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
+    s.add_argument("--device", default="cpu", type=_device)
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=cmd_train_flow)
@@ -616,16 +659,16 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("ablate", help="the paper's ablation table (Table 2) at classroom scale")
     s.add_argument("--preset", choices=tuple(ABLATION_PRESETS), default="classroom")
     s.add_argument("--seeds", type=_positive_int, default=1, help="seeds 0 … K-1 per trained row")
-    s.add_argument("--out", required=True, help="output folder (a rerun resumes it)")
+    s.add_argument("--out", required=True, type=_output_dir, help="output folder (a rerun resumes it)")
     s.add_argument("--rows", default=None, help="comma-separated subset of the rows (default: all)")
     s.add_argument("--vae", default=None,
                    help="VAE checkpoint (default: the shipped one; smoke: a tiny one made on the spot)")
-    s.add_argument("--data", default=None, help="pair folder (default: the VAE's)")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the VAE's)")
     s.add_argument("--report-only", action="store_true",
                    help="only rebuild the table and plots from the stored results in --out")
     s.add_argument("--inception", default=None,
                    help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
-    s.add_argument("--device", default="cpu")
+    s.add_argument("--device", default="cpu", type=_device)
     s.add_argument("--workers", type=_positive_int, default=2,
                    help="processes for pair generation and for the row × seed runs "
                         "(the CPU threads are split between them)")
@@ -634,7 +677,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
-    s.add_argument("-o", "--output", required=True, help="refined mesh (format from the extension)")
+    s.add_argument("-o", "--output", required=True, type=_output_file, help="refined mesh (format from the extension)")
     s.add_argument("--image", default=None,
                    help="prompt image: the object's front view, as the training prompts (pixel-aligned "
                         "features read it by projecting each token with that camera); default: a "
@@ -649,9 +692,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("bench", help="time the hot paths against baselines measured in the same run")
     s.add_argument("--quick", action="store_true", help="smaller sizes (≤ 60 s)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument("--out", default=None, help="also write the JSON here")
+    s.add_argument("--out", default=None, type=_output_file, help="also write the JSON here")
     s.add_argument("--plot", default=None, type=_png_path, help="write a PNG of speed-ups and scaling here")
-    s.add_argument("--markdown", default=None, help="write the README's tables (Markdown) here")
+    s.add_argument("--markdown", default=None, type=_output_file, help="write the README's tables (Markdown) here")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("info", help="versions and backends in use")
@@ -673,6 +716,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (Dg3dError, EmptySurfaceError) as exc:
         print(f"dg3dlab: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:   # the disk or the file system refused (full, permissions, …)
+        print(f"dg3dlab: error: {exc.strerror or exc}"
+              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("dg3dlab: interrupted", file=sys.stderr)

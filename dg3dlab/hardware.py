@@ -57,6 +57,32 @@ def native_bf16(device: str = "cpu") -> bool:
     return any(f in flags for f in _X86_BF16_FLAGS)
 
 
+def check_device(name: str) -> str:
+    """``name`` when torch can compute there (cpu, cuda, cuda:N); else a one-line
+    :class:`~dg3dlab.errors.UsageError` — a typo, or CUDA asked of a machine without it — raised
+    before any work starts (without it, loading a checkpoint onto a missing GPU read as a
+    damaged file)."""
+    from .errors import UsageError
+
+    if name == "cpu":
+        return name
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, ValueError):
+        raise UsageError(f"unknown device {name!r}: use cpu, cuda or cuda:N") from None
+    if device.type not in ("cpu", "cuda"):
+        raise UsageError(f"device {name!r}: dg3dlab runs on cpu or cuda")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch is built without CUDA" if torch.version.cuda is None else "no GPU is visible"
+            raise UsageError(f"device {name!r}: CUDA is not available here ({why}); use --device cpu")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise UsageError(f"device {name!r}: only {torch.cuda.device_count()} GPU(s) visible")
+    return name
+
+
 def training_precision(device: str, want_bf16: bool) -> str:
     """'bf16' when asked for and native on ``device``, else 'fp32'."""
     return "bf16" if want_bf16 and native_bf16(device) else "fp32"

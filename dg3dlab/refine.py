@@ -70,12 +70,15 @@ def load_image(path) -> np.ndarray:
     if not path.is_file():
         raise ImageError(f"{path}: no image file here")
     try:
-        with Image.open(path) as im:
+        with Image.open(path) as im:   # reads the header only: the size is checked before decoding
+            width, height = im.size
+            if min(width, height) < 8 or max(width, height) > 8192:
+                raise ImageError(f"{path}: image size {width}×{height} is outside 8…8192 pixels")
             img = np.asarray(im.convert("RGB"))
+    except Image.DecompressionBombError:   # a header claiming billions of pixels
+        raise ImageError(f"{path}: image size is far beyond 8192×8192 pixels") from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise ImageError(f"{path}: not a readable image ({type(exc).__name__})") from None
-    if min(img.shape[:2]) < 8 or max(img.shape[:2]) > 8192:
-        raise ImageError(f"{path}: image size {img.shape[1]}×{img.shape[0]} is outside 8…8192 pixels")
     return img
 
 

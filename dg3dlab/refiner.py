@@ -388,7 +388,8 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
 def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,
                                   device: str = "cpu") -> tuple[Refiner, dict]:
     """A trained :class:`Refiner` (eval mode) and its payload; checks it was made for ``vae``."""
-    payload = load_checkpoint(path, "flow", map_location=device)
+    payload = load_checkpoint(path, "flow", map_location=device,
+                              required=("train_config", "dit_config", "vae_sha256"))
     try:
         cfg = FlowTrainConfig(**payload["train_config"])
         dit_config = DiTConfig(**payload["dit_config"])

@@ -334,7 +334,8 @@ class TrainingRun:
 
 def build_vae_from_checkpoint(path: str | Path, device: str = "cpu") -> tuple[VecSetVAE, dict]:
     """Load a VAE weights checkpoint (kind 'vae'): the model in eval mode and the payload."""
-    payload = load_checkpoint(path, "vae", map_location=device)
+    payload = load_checkpoint(path, "vae", map_location=device,
+                              required=("model_config", "train_config"))
     try:
         config = VAEConfig(**payload["model_config"])
     except TypeError as exc:

@@ -44,6 +44,13 @@ def bad_meshes(tmp_path_factory) -> dict[str, tuple[Path, str]]:
         "degenerate": (_write(d / "flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n"), "DegenerateMeshError"),
         "index_out_of_range": (_write(d / "badidx.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"), "FaceIndexError"),
         "not_off": (_write(d / "fake.off", "hello\n"), "NotAMeshError"),
+        "ply_bad_count": (_write(d / "count.ply", "ply\nformat binary_little_endian 1.0\nelement vertex abc\n"
+                                                  "property float x\nend_header\n"), "NotAMeshError"),
+        "ply_bare_property": (_write(d / "prop.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty\n"
+                                                     "end_header\n"), "NotAMeshError"),
+        "coordinates_1e200": (_write(d / "far.obj", "v 1e200 0 0\nv 0 1e200 0\nv 0 0 1e200\nv 0 0 0\n"
+                                                    "f 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"),
+                              "NonFiniteVerticesError"),
     }
     (d / "folder.obj").mkdir()
     return cases
@@ -70,6 +77,8 @@ def awkward_valid_meshes(tmp_path_factory) -> dict[str, Path]:
         "tiny_coordinates": _write(d / "tiny.ply", trimesh.exchange.ply.export_ply(
             trimesh.Trimesh(box.vertices * 1e-7, box.faces))),
         "single_triangle": _write(d / "tri.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"),
+        "ply_long_header": _write(d / "comments.ply", trimesh.exchange.ply.export_ply(box, encoding="ascii")
+                                  .replace(b"1.0\n", b"1.0\n" + b"comment a long provenance line\n" * 200, 1)),
     }
     return files
 

@@ -1,6 +1,8 @@
 """The whole bad-input corpus through `dg3dlab refine` (and the API): a broken file gives one
 readable line, exit 2, no traceback and no output file; an awkward-but-valid one is refined."""
 
+import struct
+import zlib
 from dataclasses import replace
 
 import numpy as np
@@ -82,6 +84,10 @@ def test_bad_image_and_bad_checkpoints_through_refine(refiner_ckpt, smoke_vae, t
     cases["bad prompt image"] = ["--image", tmp_path / "photo.png"]
     (tmp_path / "no.png").write_text("plain text")
     cases["text as image"] = ["--image", tmp_path / "no.png"]
+    ihdr = b"IHDR" + struct.pack(">IIBBBBB", 30_000, 30_000, 8, 2, 0, 0, 0)    # 9e8 pixels claimed
+    (tmp_path / "bomb.png").write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + ihdr
+                                        + struct.pack(">I", zlib.crc32(ihdr)))
+    cases["a decompression bomb"] = ["--image", tmp_path / "bomb.png"]
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(refiner_ckpt.read_bytes()[:5000])
     cases["corrupt checkpoint"] = ["--ckpt-override", corrupt]
@@ -90,6 +96,8 @@ def test_bad_image_and_bad_checkpoints_through_refine(refiner_ckpt, smoke_vae, t
     save_checkpoint(tmp_path / "other_preset.pt", other)
     cases["checkpoint from another preset"] = ["--vae-override", tmp_path / "other_preset.pt"]
     cases["a VAE checkpoint given as the refiner"] = ["--ckpt-override", smoke_vae[1]]
+    save_checkpoint(tmp_path / "older.pt", {k: v for k, v in payload.items() if k != "model_config"})
+    cases["a VAE checkpoint without its model config"] = ["--vae-override", tmp_path / "older.pt"]
     for name, extra in cases.items():
         ckpt, vae = refiner_ckpt, smoke_vae[1]
         if extra[0] == "--ckpt-override":

@@ -149,14 +149,51 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     (["eval-vae", "--preview", "look.jpg"], "does not end in .png"),
     (["refine", "in.ply", "-o", "out.ply", "--preview", "preview"], "does not end in .png"),
     (["bench", "--plot", "bench.svg"], "does not end in .png"),
+    (["refine", "in.ply", "-o", "out.ply", "--device", "banana"], "unknown device 'banana'"),
+    (["train-vae", "--out", "v.pt", "--device", "mps"], "dg3dlab runs on cpu or cuda"),
+    (["refine", "in.ply", "-o", "a_file/out.ply"], "a_file is a file, not a folder"),
+    (["refine", "in.ply", "-o", "a_folder"], "a_folder is a folder; give a file name"),
+    (["refine", "in.ply", "-o", "out.ply", "--preview", "a_file/p.png"], "a_file is a file, not a folder"),
+    (["pairs", "--n", "1", "--out", "a_file"], "a_file is a file, not a folder"),
+    (["bench", "--markdown", "a_folder"], "a_folder is a folder"),
 ])
 def test_out_of_range_options_are_refused_before_any_work(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "a_file").write_text("in the way")
+    (tmp_path / "a_folder").mkdir()
     with pytest.raises(SystemExit) as exit_info:
         main(argv)
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
-    assert list(tmp_path.iterdir()) == []   # nothing written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder"]   # nothing written
+    assert list((tmp_path / "a_folder").iterdir()) == []
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="this machine has CUDA")
+def test_cuda_on_a_machine_without_it_is_refused_at_once(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["eval-vae", "--device", "cuda"])   # used to read as a damaged shipped checkpoint
+    assert exit_info.value.code == 2
+    assert "CUDA is not available here" in capsys.readouterr().err
+
+
+def test_a_data_folder_without_pairs_is_refused_not_filled(tmp_path, capsys):
+    """--data names pairs to use: a typo (or a file, or a broken manifest) is one line, exit 2,
+    and no pair is made there (it used to start making all 86 held-out pairs)."""
+    (tmp_path / "file").write_text("x")
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "manifest.json").write_text("not json")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "manifest.json").write_text("{}")
+    for name, message in (("typo", "no pairs here"), ("file", "is a file, not a pair folder"),
+                          ("broken", "not a pair manifest (JSONDecodeError)"),
+                          ("other", "not a pair manifest (no pair count")):
+        assert main(["eval-vae", "--data", str(tmp_path / name), "--max-shapes", "1", "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (name, err)
+    assert not (tmp_path / "typo").exists()
+    assert main(["ablate", "--report-only", "--out", str(tmp_path / "typo")]) == 2
+    assert "no ablation run here" in capsys.readouterr().err
 
 
 def test_a_preview_path_that_is_a_folder_is_refused_before_the_evaluation(tmp_path, monkeypatch, capsys):

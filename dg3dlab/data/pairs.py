@@ -289,6 +289,27 @@ def generate_pairs(out_dir: str | os.PathLike, n: int, seed: int = 0,
     return report
 
 
+def read_pair_manifest(root: str | os.PathLike) -> dict:
+    """The ``manifest.json`` of a pair folder made by :func:`generate_pairs`; a one-line
+    :class:`DataError` for a folder that is missing, a file, or holds no usable manifest."""
+    root = Path(root)
+    path = root / "manifest.json"
+    if root.exists() and not root.is_dir():
+        raise DataError(f"{root} is a file, not a pair folder")
+    if not path.is_file():
+        raise DataError(f"{root}: no pairs here (no manifest.json) — make them with "
+                        f"`dg3dlab pairs --out {root}`")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:   # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise DataError(f"{path}: not a pair manifest ({type(exc).__name__})") from None
+    split = manifest.get("split") if isinstance(manifest, dict) else None
+    if not (isinstance(split, dict) and {"train", "heldout"} <= set(split)
+            and isinstance(manifest.get("n"), int)):
+        raise DataError(f"{path}: not a pair manifest (no pair count or train / held-out split)")
+    return manifest
+
+
 class PairDataset:
     """The pairs of a directory made by :func:`generate_pairs`, optionally one split."""
 
@@ -296,10 +317,7 @@ class PairDataset:
         """``limit``: only pairs with index < limit (a run that asked for fewer pairs than the
         folder holds sees exactly its own pairs and split)."""
         self.root = Path(root)
-        manifest_path = self.root / "manifest.json"
-        if not manifest_path.exists():
-            raise DataError(f"{self.root}: no manifest.json — run `dg3dlab pairs --out {self.root}`")
-        self.manifest = json.loads(manifest_path.read_text())
+        self.manifest = read_pair_manifest(self.root)
         if split is None:
             only = self.manifest.get("only_split")
             self.indices = (list(range(self.manifest["n"])) if only is None

@@ -88,6 +88,8 @@ def _sniff(path: Path, ext: str) -> None:
     """Reject content that clearly is not a mesh of the claimed format, before trimesh sees it."""
     with open(path, "rb") as f:
         head = f.read(4096)
+        if ext == ".ply" and b"end_header" not in head:   # a long header (many comments)
+            head += f.read(MAX_PLY_HEADER_BYTES - len(head))
     for magic, what in _BINARY_MAGIC.items():
         if head.startswith(magic):
             raise NotAMeshError(f"{path}: content is {what}, not a {ext[1:].upper()} mesh")
@@ -125,12 +127,22 @@ def _looks_like_text(head: bytes) -> bool:
     return all(ch.isprintable() or ch in "\r\n\t" for ch in text)
 
 
+MAX_PLY_HEADER_BYTES = 1 << 20   # a PLY header longer than this is not a mesh's
+
+
 def _check_ply_length(path: Path, head: bytes) -> None:
     """For binary PLY files with only float/int vertex + list faces, check the byte count."""
     end = head.find(b"end_header")
     if end < 0:
         raise TruncatedFileError(f"{path}: PLY header has no end_header")
     header = head[:end].decode("ascii", errors="replace").splitlines()
+    for ln in header:   # the lines read below, checked for their fields first
+        parts = ln.split()
+        ok = {"format": lambda: len(parts) >= 2,
+              "element": lambda: len(parts) >= 3 and parts[2].isdigit(),
+              "property": lambda: len(parts) >= 3 + 2 * (parts[1:2] == ["list"])}.get(parts[0] if parts else "")
+        if ok is not None and not ok():
+            raise NotAMeshError(f"{path}: malformed PLY header line {ln.strip()[:60]!r}")
     fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "ascii")
     if fmt == "ascii":
         return
@@ -203,6 +215,9 @@ def _as_single_mesh(loaded, path: Path) -> trimesh.Trimesh:
     raise NotAMeshError(f"{path}: content is {type(loaded).__name__}, not a triangle mesh")
 
 
+MAX_COORDINATE = 1e12   # any unit from nanometres to kilometres fits
+
+
 def validate_mesh(mesh: trimesh.Trimesh, name: str = "mesh",
                   max_faces: int = DEFAULT_MAX_FACES) -> trimesh.Trimesh:
     """Check a mesh is usable; return a cleaned copy (unreferenced/degenerate faces dropped).
@@ -230,10 +245,16 @@ def validate_mesh(mesh: trimesh.Trimesh, name: str = "mesh",
     if not np.isfinite(vertices).all():
         bad = int((~np.isfinite(vertices)).any(axis=1).sum())
         raise NonFiniteVerticesError(f"{name}: {bad} vertices have NaN or infinite coordinates")
-    tri = vertices[faces]
+    largest = float(np.abs(vertices).max())
+    if largest > MAX_COORDINATE:   # volumes (x³) and float32 distances (x²) would overflow
+        raise NonFiniteVerticesError(f"{name}: coordinates up to {largest:.3g}, beyond "
+                                     f"{MAX_COORDINATE:.0e}: rescale the mesh")
+    low = vertices.min(axis=0)
+    extent = float((vertices.max(axis=0) - low).max())
+    # areas in units of the bounding box (scale-free: a 1e-9-sized mesh keeps its faces)
+    tri = (vertices[faces] - low) / (extent if extent > 0 else 1.0)
     doubled_area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    extent = float(np.ptp(vertices, axis=0).max())
-    keep = doubled_area > (1e-12 * extent * extent)
+    keep = doubled_area > 1e-12
     if not keep.any():
         raise DegenerateMeshError(f"{name}: all {len(faces)} faces are degenerate (zero area)")
     out = trimesh.Trimesh(vertices, faces[keep], process=False)
