@@ -141,8 +141,9 @@ class LocalCrossAttentionBlock(nn.Module):
 
     How it is computed (:meth:`attend`): the (Q, M) logits by one dense matmul, then only the k
     neighbours' logits are gathered and soft-maxed, and the k weights are scattered back into a
-    (Q, M) matrix for a second dense matmul with the values; when decoding one shape, M shrinks
-    to the tokens some query of the chunk reads. On a CPU at M ≤ 512 that beats both the
+    (Q, M) matrix for a second dense matmul with the values — the anchors ride along as 3 more
+    value channels, so the same matmul gives the attention centres; when decoding one shape, M
+    shrinks to the tokens some query of the chunk reads. On a CPU at M ≤ 512 that beats both the
     boolean-mask ``scaled_dot_product_attention`` (:meth:`attend_masked`, the plain reading kept
     as the reference: it soft-maxes all M columns and checks the mask for empty rows; 2.2× slower
     on a 64³ grid) and gathering (Q, k, C) neighbour tensors (memory-bound). Both give the same
