@@ -186,7 +186,13 @@ def format_summary(result: dict) -> str:
                  f"({result['threads']} threads); native bf16: {'yes' if result['native_bf16'] else 'no'}, "
                  f"so training runs in {result['training_precision']}")
     for name, d in result["train_detail"].items():
-        bf16 = "not timed (emulated)" if d["mfu_bf16"] is None else f"{d['mfu_bf16']:.3f}"
+        # against an emulated bf16 "peak" an MFU means nothing (it came out above 1): the time does
+        if d["mfu_bf16"] is None:
+            bf16 = "not timed (emulated)"
+        elif result["native_bf16"]:
+            bf16 = f"{d['mfu_bf16']:.3f}"
+        else:
+            bf16 = f"emulated, {d.get('bf16_seconds') or float('nan'):.1f} s a step"
         lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {bf16}, "
                      f"fp32 {d['mfu_fp32']:.3f} (training uses {d.get('precision_used', 'bf16')})")
     d = result.get("decode_detail")

@@ -35,9 +35,15 @@ def test_summary_reports_targets_met_and_missed():
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
     assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
     assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_points_per_s"}
-    # --quick on a CPU without native bf16 does not time the (emulated, unused) bf16 step
+    # without native bf16 the step's time is shown, not an MFU against the emulated peak;
+    # --quick does not time that (emulated, unused) step at all
+    result["train_detail"]["VAE"]["bf16_seconds"] = 12.5
+    assert "MFU bf16 emulated, 12.5 s a step, fp32 0.200" in format_summary(result)
     result["train_detail"]["VAE"]["mfu_bf16"] = None
     assert "MFU bf16 not timed (emulated), fp32 0.200" in format_summary(result)
+    result["native_bf16"] = True
+    result["train_detail"]["VAE"]["mfu_bf16"] = 0.05
+    assert "MFU bf16 0.050, fp32 0.200" in format_summary(result)
 
 
 def test_decoder_flops_per_query_match_the_closed_form():
