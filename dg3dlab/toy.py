@@ -34,6 +34,7 @@ class ToyConfig:
     batch_size: int = 256
     lr: float = 2e-3
     seed: int = 0
+    shuffle_pairs: bool = False   # pair each coarse point with a random fine one (no-tm, in 2-D)
 
 
 def sample_pairs(n: int, cfg: ToyConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -111,6 +112,8 @@ def _train_toy(path: str, cfg: ToyConfig, progress: bool) -> ToyRun:
         steps = tqdm(steps, desc=f"toy {path}", leave=False)
     for _ in steps:
         coarse, fine = sample_pairs(cfg.batch_size, cfg, rng)
+        if cfg.shuffle_pairs:   # the coupling is lost, not the data: both sets stay the same
+            fine = fine[rng.permutation(len(fine))]
         x0 = torch.from_numpy(coarse) if path == "data" else torch.randn(coarse.shape, generator=g)
         t = torch.rand(cfg.batch_size, generator=g)
         xt, target = interpolate(x0, torch.from_numpy(fine), t)

@@ -38,3 +38,17 @@ def test_toy_training_is_deterministic():
     assert a.losses == b.losses
     with pytest.raises(ValueError):
         train_toy("diffusion", CFG)
+
+
+def test_a_shuffled_coupling_loses_what_the_pairing_bought(runs):
+    """ToyConfig(shuffle_pairs=True) — the 2-D `no-tm` — keeps both point sets but not which fine
+    point belongs to which coarse one: the flow can only learn the average, so two steps no
+    longer land on the curve (notebook 04's exercise)."""
+    from dataclasses import replace
+
+    shuffled = train_toy("data", replace(CFG, shuffle_pairs=True))
+    coarse, _ = sample_pairs(2000, CFG, np.random.default_rng(1))
+    err = {name: curve_distance(r.sample(coarse, 2).final.numpy(), CFG).mean()
+           for name, r in (("paired", runs["data"]), ("shuffled", shuffled))}
+    assert err["shuffled"] > 2 * err["paired"], err
+    assert np.mean(shuffled.losses[-50:]) > 2 * np.mean(runs["data"].losses[-50:])

@@ -284,7 +284,7 @@ def orient_outward(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
 
 
 def normalize_mesh(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, Normalization]:
-    """Centre the bounding box at the origin and scale its longest side to 1 (paper §3.3).
+    """Centre the bounding box at the origin and scale its longest side to 1 (paper supplement, Data Curation).
 
     Returns the normalised mesh and the :class:`Normalization` to undo it.
     """

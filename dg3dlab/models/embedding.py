@@ -1,7 +1,8 @@
 """Fourier (positional) embedding of 3D coordinates, as in NeRF / 3DShape2VecSet.
 
 A coordinate x becomes [x, sin(π·2^0·x) … sin(π·2^(F-1)·x), cos(π·2^0·x) … cos(π·2^(F-1)·x)],
-so a network can represent detail at length scales down to about 2^-F. Coordinates live in
+so a network can represent detail down to about half the finest period 2/2^(F-1) = 2^(2-F)
+(0.0156 of the unit box at F = 8). Coordinates live in
 roughly [-0.55, 0.55]; the lowest frequency π keeps sin(π·x) one-to-one there.
 """
 
