@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The lecture VAE preset, measured: train it (its steps fixed by the preset), then evaluate it on the
 # held-out pairs with a picture. Writes results/vae-lecture/{manifest,history,eval}.json + preview.png.
-# About 15 min of training on 2 CPU cores without native bf16, plus ~8 min for the 400 pairs when
-# PAIRS does not exist yet (the lecture preset uses the first 400 pairs of a classroom folder).
+# About 15 min of training on 2 CPU cores without native bf16, plus ~15 min for the 800 pairs when
+# PAIRS does not exist yet (the lecture preset trains on the first 400 pairs of a classroom folder;
+# its 86 held-out pairs need all 800).
 set -euo pipefail
 DG=${DG:-.venv/bin/dg3dlab}
 PAIRS=${PAIRS:-runs/pairs-classroom-s0}
 RUN=${RUN:-runs/vae-lecture}
 OUT=${OUT:-results/vae-lecture}
 
-[ -d "$PAIRS" ] || $DG pairs --n 400 --seed 0 --out "$PAIRS" --workers 2
+[ -d "$PAIRS" ] || $DG pairs --n 800 --seed 0 --out "$PAIRS" --workers 2   # training reads the first 400
 $DG train-vae --preset lecture --out "$RUN/vae_lecture.pt" --data "$PAIRS"
 mkdir -p "$OUT"
 cp "$RUN/vae_lecture.manifest.json" "$OUT/manifest.json"
