@@ -54,10 +54,7 @@ def _png_path(text: str) -> str:
     path = Path(text)
     if path.suffix.lower() != ".png":
         raise argparse.ArgumentTypeError(f"a picture is written as PNG: {text} does not end in .png")
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name ending in .png")
-    _writable_parent(path, text)
-    return text
+    return _output_file(text)
 
 
 def _device(text: str) -> str:

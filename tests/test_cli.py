@@ -204,3 +204,16 @@ def test_a_preview_path_that_is_a_folder_is_refused_before_the_evaluation(tmp_pa
     assert exit_info.value.code == 2
     assert "pictures.png is a folder" in capsys.readouterr().err
     assert [p.name for p in tmp_path.iterdir()] == ["pictures.png"]
+
+
+def test_a_refusing_file_system_gives_one_line(monkeypatch, capsys):
+    """main's last net: an OSError (disk full, no permission) is one line and exit 2."""
+    import dg3dlab.cli as cli
+
+    def full_disk(args):
+        raise OSError(28, "No space left on device", "/data/out.ply")
+
+    monkeypatch.setattr(cli, "cmd_info", full_disk)
+    assert main(["info"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["dg3dlab: error: No space left on device: /data/out.ply"]

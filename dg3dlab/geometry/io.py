@@ -130,6 +130,17 @@ def _looks_like_text(head: bytes) -> bool:
 MAX_PLY_HEADER_BYTES = 1 << 20   # a PLY header longer than this is not a mesh's
 
 
+def _ply_header_line_ok(parts: list[str]) -> bool:
+    """A 'format', 'element' or 'property' line has the fields the length check reads."""
+    if parts[:1] == ["format"]:
+        return len(parts) >= 2
+    if parts[:1] == ["element"]:
+        return len(parts) >= 3 and parts[2].isdigit()
+    if parts[:1] == ["property"]:   # property TYPE NAME, or property list COUNT_TYPE TYPE NAME
+        return len(parts) >= (5 if parts[1:2] == ["list"] else 3)
+    return True
+
+
 def _check_ply_length(path: Path, head: bytes) -> None:
     """For binary PLY files with only float/int vertex + list faces, check the byte count."""
     end = head.find(b"end_header")
@@ -137,11 +148,7 @@ def _check_ply_length(path: Path, head: bytes) -> None:
         raise TruncatedFileError(f"{path}: PLY header has no end_header")
     header = head[:end].decode("ascii", errors="replace").splitlines()
     for ln in header:   # the lines read below, checked for their fields first
-        parts = ln.split()
-        ok = {"format": lambda: len(parts) >= 2,
-              "element": lambda: len(parts) >= 3 and parts[2].isdigit(),
-              "property": lambda: len(parts) >= 3 + 2 * (parts[1:2] == ["list"])}.get(parts[0] if parts else "")
-        if ok is not None and not ok():
+        if not _ply_header_line_ok(ln.split()):
             raise NotAMeshError(f"{path}: malformed PLY header line {ln.strip()[:60]!r}")
     fmt = next((ln.split()[1] for ln in header if ln.startswith("format")), "ascii")
     if fmt == "ascii":

@@ -180,7 +180,7 @@ class LocalCrossAttentionBlock(nn.Module):
         query (B, H, Q, c), keys/values (B, H, M, c), query_xyz (B, Q, 3), anchors (B, M, 3);
         ``near`` (B, Q, k), each query's k nearest anchors, is found here when not given.
         """
-        b, h, q_count, c = query.shape
+        b, h, _, c = query.shape
         if near is None:
             near = knn_index(query_xyz, anchors, self.neighbours)               # (B, Q, k)
         near = near.to(query.device)
