@@ -33,6 +33,8 @@ class VAETrainConfig:
 
     fine_fraction: share of fine shapes in a batch (coarse ones are smooth: the easy half)
     near_fraction: share of SDF queries drawn from the near-surface samples
+    sharp_share:   share of those drawn from the tightest σ of the pairs' ``near_sigmas``
+                   (None: uniformly from all near-surface samples, i.e. in proportion)
     truncation:    SDF targets are clamped to ±truncation (a truncated-SDF regression)
     anchor_jitter: σ (world units) of Gaussian noise on the anchors a *local* decoder reads,
                    so it still decodes well from matched coarse query points (≈ 0.01 away)
@@ -48,6 +50,7 @@ class VAETrainConfig:
     bf16: bool = True
     n_sdf_queries: int = 2048
     near_fraction: float = 0.75
+    sharp_share: float | None = None
     truncation: float = 0.05
     kl_weight: float = 1e-4
     fine_fraction: float = 0.75
@@ -99,15 +102,27 @@ class VAETrainingData:
         self.points, self.normals = np.stack(pts), np.stack(nrm)
         self.sdf_points, self.sdf = np.stack(qs), np.stack(ds)
         self.families = fams
-        self.n_uniform = int(dataset.manifest["config"]["n_sdf_uniform"])
+        config = dataset.manifest["config"]
+        self.n_uniform = int(config["n_sdf_uniform"])
+        # Where each σ's near-surface samples sit (dg3dlab.data.pairs.sdf_samples' order):
+        # the indices of the tightest σ's block and of all the other blocks.
+        blocks = np.array_split(np.arange(int(config["n_sdf_near"])), len(config["near_sigmas"]))
+        tightest = int(np.argmin(config["near_sigmas"]))
+        self.sharp_indices = self.n_uniform + blocks[tightest]
+        self.other_near_indices = self.n_uniform + np.concatenate(
+            [b for i, b in enumerate(blocks) if i != tightest] or [np.zeros(0, int)])
 
     def __len__(self) -> int:
         return len(self.points)
 
     def batch(self, rng: np.random.Generator, batch_size: int, n_points: int, n_queries: int,
               near_fraction: float, fine_fraction: float, shapes: np.ndarray | None = None,
-              kinds: np.ndarray | None = None) -> dict[str, torch.Tensor]:
-        """A random batch: points (B, n_points, 3), normals, queries (B, n_queries, 3), sdf (B, n_queries)."""
+              kinds: np.ndarray | None = None, sharp_share: float | None = None
+              ) -> dict[str, torch.Tensor]:
+        """A random batch: points (B, n_points, 3), normals, queries (B, n_queries, 3), sdf (B, n_queries).
+
+        ``sharp_share`` of the near-surface queries come from the tightest σ (None: from all).
+        """
         shapes = rng.integers(0, len(self), batch_size) if shapes is None else shapes
         kinds = (rng.random(len(shapes)) >= fine_fraction).astype(int) if kinds is None else kinds
         n_total = self.points.shape[2]
@@ -116,8 +131,15 @@ class VAETrainingData:
         out = {"points": [], "normals": [], "queries": [], "sdf": []}
         for s, k in zip(shapes, kinds):
             pi = rng.choice(n_total, n_points, replace=n_points > n_total)
-            qi = np.concatenate([rng.integers(0, self.n_uniform, n_queries - n_near),
-                                 rng.integers(self.n_uniform, s_total, n_near)])
+            uniform = rng.integers(0, self.n_uniform, n_queries - n_near)
+            if sharp_share is None:
+                near = rng.integers(self.n_uniform, s_total, n_near)
+            else:
+                n_sharp = int(round(n_near * sharp_share))
+                near = np.concatenate([
+                    rng.choice(self.sharp_indices, n_sharp),
+                    rng.choice(self.other_near_indices, n_near - n_sharp)])
+            qi = np.concatenate([uniform, near])
             out["points"].append(self.points[s, k, pi])
             out["normals"].append(self.normals[s, k, pi])
             out["queries"].append(self.sdf_points[s, k, qi])
@@ -387,7 +409,8 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
 
     def step_loss(rng, gen):
         batch = keep_local(train_data.batch(rng, cfg.batch_size, model_config.n_points,
-                                            cfg.n_sdf_queries, cfg.near_fraction, cfg.fine_fraction))
+                                            cfg.n_sdf_queries, cfg.near_fraction, cfg.fine_fraction,
+                                            sharp_share=cfg.sharp_share))
         batch = {k: v.to(device) for k, v in batch.items()}
         loss, l1, kl, _ = vae_loss(model, batch, cfg, gen, query_seed=int(rng.integers(2 ** 31)))
         return loss, float(l1.detach()), {"kl": float(kl.detach())}

@@ -158,3 +158,34 @@ def test_eval_vae_preview_draws_one_shape_per_family(trained, pairs, tmp_path, c
     width, height = Image.open(picture).size
     assert height > 300 and width > 100
     assert not list(picture.parent.glob("*.tmp*"))
+
+
+def test_sharp_share_draws_near_queries_from_the_tightest_sigma(pairs):
+    from dg3dlab.train import VAETrainingData
+
+    data = VAETrainingData(PairDataset(pairs, "train"))
+    sigmas = PairDataset(pairs, "train").manifest["config"]["near_sigmas"]
+    # the block called sharp really is the tightest σ's: its samples sit closer to the surface
+    sharp_sdf = np.abs(data.sdf[:, 0, data.sharp_indices].astype(float))
+    other_sdf = np.abs(data.sdf[:, 0, data.other_near_indices].astype(float))
+    assert np.median(sharp_sdf) < 0.5 * np.median(other_sdf), sigmas
+    n_queries, near_fraction = 64, 0.75
+    n_near = 48
+    for share, expect_sharp in ((1.0, n_near), (0.0, 0), (0.25, 12)):
+        rng = np.random.default_rng(3)
+        batch = data.batch(rng, 2, 128, n_queries, near_fraction, 1.0,
+                           shapes=np.array([0, 1]), kinds=np.array([0, 0]), sharp_share=share)
+        for row, s in enumerate((0, 1)):
+            sharp = {tuple(p) for p in data.sdf_points[s, 0, data.sharp_indices].tolist()}
+            drawn = batch["queries"][row, n_queries - n_near:].tolist()
+            assert sum(tuple(p) in sharp for p in drawn) == expect_sharp
+    # None keeps the proportional draw: the same numbers as before the knob existed
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    got = data.batch(rng_a, 2, 128, n_queries, near_fraction, 1.0,
+                     shapes=np.array([0, 1]), kinds=np.array([0, 1]))
+    s_total = data.sdf.shape[2]
+    for row, (s, k) in enumerate(((0, 0), (1, 1))):
+        rng_b.choice(data.points.shape[2], 128, replace=128 > data.points.shape[2])
+        qi = np.concatenate([rng_b.integers(0, data.n_uniform, n_queries - n_near),
+                             rng_b.integers(data.n_uniform, s_total, n_near)])
+        np.testing.assert_array_equal(got["queries"][row].numpy(), data.sdf_points[s, k, qi])

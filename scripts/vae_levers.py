@@ -1,0 +1,94 @@
+"""Which training lever buys the classroom VAE the most, at one short budget from scratch.
+
+    python scripts/vae_levers.py [--steps 1500] [--shapes 30] [--only NAME ...]   # ~25 min a lever
+
+Each lever is the classroom recipe (``dg3dlab train-vae --preset classroom``) with one setting
+changed, trained from scratch for the same number of steps on the same 714 training pairs, then
+evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03, 100 k metric points —
+``dg3dlab eval-vae --max-shapes N --narrow-band 0.03``). A short budget ranks levers, it does not
+predict a 2-hour model's figures: every row is still worse than a long run.
+
+Results go to ``results/vae-levers/levers.json`` (rewritten atomically after every lever, so an
+interrupted run keeps what it finished and a re-run skips it) and a Markdown table beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+from dg3dlab._atomic import atomic_write_text
+from dg3dlab._provenance import git_commit, machine
+from dg3dlab.evaluate import evaluate_vae
+from dg3dlab.train import build_vae_from_checkpoint, train_vae, vae_presets
+
+# name → (what changes, VAETrainConfig overrides); "baseline" is the classroom recipe itself
+LEVERS: dict[str, tuple[str, dict]] = {
+    "baseline": ("the classroom recipe", {}),
+    "sharp": ("80 % of near-surface queries at σ = 0.005 (default: half)", {"sharp_share": 0.8}),
+    "fine-only": ("fine shapes only in a batch (default: 75 %)", {"fine_fraction": 1.0}),
+    "tight-truncation": ("SDF truncated at ±0.02 (default: ±0.05)", {"truncation": 0.02}),
+}
+
+
+def run_lever(name: str, overrides: dict, steps: int, shapes: int, data: str, out: Path) -> dict:
+    model_cfg, train_cfg = vae_presets("classroom", steps=steps)
+    train_cfg = replace(train_cfg, **overrides)
+    t0 = time.perf_counter()
+    result = train_vae(out / name / "vae.pt", model_cfg, train_cfg, data, resume=True,
+                       preset="classroom")
+    model, _ = build_vae_from_checkpoint(result.checkpoint)
+    report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03)
+    return {"lever": name, "overrides": overrides, "steps": steps,
+            "train_seconds": round(result.seconds, 1),
+            "wall_seconds": round(time.perf_counter() - t0, 1),
+            "final_heldout_batch": result.final, "eval": report.as_json(),
+            "train_config": asdict(train_cfg)}
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["| lever | what changes | train min | near-surface sign acc. (fine) | IoU | CD-L1 | F@0.01 | headroom |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        e, fin = r["eval"], r["final_heldout_batch"]
+        lines.append(f"| {r['lever']} | {LEVERS.get(r['lever'], ('?',))[0]} | {r['train_seconds'] / 60:.1f} "
+                     f"| {fin.get('fine_sign_acc_near', float('nan')):.3f} | {e['vae_fine']['iou']:.3f} "
+                     f"| {e['vae_fine']['chamfer_l1']:.4f} | {e['vae_fine']['fscore']:.3f} "
+                     f"| {e['headroom']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--data", default="runs/pairs-classroom-s0")
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--shapes", type=int, default=30, help="first N held-out pairs")
+    parser.add_argument("--only", nargs="+", choices=sorted(LEVERS), help="these levers only")
+    parser.add_argument("--out", default="runs/vae-levers", help="checkpoints (resumable)")
+    parser.add_argument("--results", default="results/vae-levers")
+    args = parser.parse_args()
+
+    results = Path(args.results)
+    json_path = results / "levers.json"
+    done = json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
+    key = lambda r: (r["lever"], r["steps"], r["eval"]["n_shapes"])  # noqa: E731
+    have = {key(r) for r in done["rows"]}
+    commit = git_commit()   # read now: a run takes minutes and HEAD may move meanwhile
+    for name in args.only or list(LEVERS):
+        if (name, args.steps, args.shapes) in have:
+            print(f"{name}: already measured at {args.steps} steps, {args.shapes} shapes")
+            continue
+        row = run_lever(name, LEVERS[name][1], args.steps, args.shapes, args.data, Path(args.out))
+        row.update(commit=commit, machine=machine())
+        done["rows"] = [r for r in done["rows"] if key(r) != key(row)] + [row]
+        done["command"] = "python scripts/vae_levers.py --steps N --shapes S [--only ...]"
+        atomic_write_text(json_path, json.dumps(done, indent=1))
+        atomic_write_text(results / "levers.md", markdown(done["rows"]))
+        print(markdown(done["rows"]), flush=True)
+
+
+if __name__ == "__main__":
+    main()
