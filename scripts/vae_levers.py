@@ -8,6 +8,9 @@ evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03, 100 k
 ``dg3dlab eval-vae --max-shapes N --narrow-band 0.03``). A short budget ranks levers, it does not
 predict a 2-hour model's figures: every row is still worse than a long run.
 
+``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
+surface points given to the encoder, more tokens (FPS query points) than it was trained with.
+
 Results go to ``results/vae-levers/levers.json`` (rewritten atomically after every lever, so an
 interrupted run keeps what it finished and a re-run skips it) and a Markdown table beside it.
 """
@@ -49,6 +52,29 @@ def run_lever(name: str, overrides: dict, steps: int, shapes: int, data: str, ou
             "train_config": asdict(train_cfg)}
 
 
+# name → VAEConfig overrides applied to a trained model at evaluation only
+TEST_TIME: dict[str, dict] = {
+    "as trained (4 096 points, 256 tokens)": {},
+    "8 192 encoder points": {"n_points": 8192},
+    "16 384 encoder points": {"n_points": 16384},
+    "8 192 points, 384 tokens": {"n_points": 8192, "n_tokens": 384},
+}
+
+
+def test_time_levers(checkpoint: str, shapes: int, data: str) -> list[dict]:
+    model, _ = build_vae_from_checkpoint(checkpoint)
+    trained = model.config
+    rows = []
+    for name, overrides in TEST_TIME.items():
+        model.config = replace(trained, **overrides)   # the encoder reads these at each call
+        report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03, progress=False)
+        rows.append({"setting": name, "overrides": overrides, "eval": report.as_json()})
+        print(f"{name}: IoU {report.vae_fine['iou']:.4f}, CD-L1 {report.vae_fine['chamfer_l1']:.5f}, "
+              f"F {report.vae_fine['fscore']:.4f}, headroom {report.headroom:.3f}", flush=True)
+    model.config = trained
+    return rows
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| lever | what changes | train min | near-surface sign acc. (fine) | IoU | CD-L1 | F@0.01 | headroom |",
              "|---|---|---|---|---|---|---|---|"]
@@ -69,9 +95,20 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", choices=sorted(LEVERS), help="these levers only")
     parser.add_argument("--out", default="runs/vae-levers", help="checkpoints (resumable)")
     parser.add_argument("--results", default="results/vae-levers")
+    parser.add_argument("--test-time", action="store_true",
+                        help="evaluate the shipped checkpoint with test-time settings instead")
+    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt",
+                        help="the checkpoint --test-time evaluates")
     args = parser.parse_args()
 
     results = Path(args.results)
+    if args.test_time:
+        commit = git_commit()
+        rows = test_time_levers(args.vae, args.shapes, args.data)
+        atomic_write_text(results / "test_time.json", json.dumps(
+            {"command": f"python scripts/vae_levers.py --test-time --shapes {args.shapes}",
+             "checkpoint": args.vae, "commit": commit, "machine": machine(), "rows": rows}, indent=1))
+        return
     json_path = results / "levers.json"
     done = json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
     key = lambda r: (r["lever"], r["steps"], r["eval"]["n_shapes"])  # noqa: E731
