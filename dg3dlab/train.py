@@ -19,7 +19,7 @@ import torch
 
 from ._atomic import atomic_write_text
 from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint, weights_digest
-from .data.pairs import PairDataset
+from .data.pairs import PairDataset, near_sample_blocks
 from .distributed import (batch_shard, is_main_process, keep_local, mean_over_processes, randn_local,
                           rank_and_world)
 from .errors import CheckpointError, DataError
@@ -104,13 +104,11 @@ class VAETrainingData:
         self.families = fams
         config = dataset.manifest["config"]
         self.n_uniform = int(config["n_sdf_uniform"])
-        # Where each σ's near-surface samples sit (dg3dlab.data.pairs.sdf_samples' order):
-        # the indices of the tightest σ's block and of all the other blocks.
-        blocks = np.array_split(np.arange(int(config["n_sdf_near"])), len(config["near_sigmas"]))
+        # the sample indices of the tightest σ's near-surface block and of all the other blocks
+        blocks = near_sample_blocks(self.n_uniform, int(config["n_sdf_near"]), len(config["near_sigmas"]))
         tightest = int(np.argmin(config["near_sigmas"]))
-        self.sharp_indices = self.n_uniform + blocks[tightest]
-        self.other_near_indices = self.n_uniform + np.concatenate(
-            [b for i, b in enumerate(blocks) if i != tightest] or [np.zeros(0, int)])
+        self.sharp_indices = blocks.pop(tightest)
+        self.other_near_indices = np.concatenate(blocks) if blocks else np.zeros(0, int)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -123,6 +121,10 @@ class VAETrainingData:
 
         ``sharp_share`` of the near-surface queries come from the tightest σ (None: from all).
         """
+        if sharp_share is not None and not (
+                0.0 <= sharp_share <= 1.0 and (sharp_share == 1.0 or len(self.other_near_indices))):
+            raise ValueError(f"sharp_share must lie in [0, 1] (and be 1 for pairs with one near σ), "
+                             f"got {sharp_share}")
         shapes = rng.integers(0, len(self), batch_size) if shapes is None else shapes
         kinds = (rng.random(len(shapes)) >= fine_fraction).astype(int) if kinds is None else kinds
         n_total = self.points.shape[2]
@@ -190,6 +192,7 @@ def evaluate_batch(model: VecSetVAE, data: VAETrainingData, cfg: VAETrainConfig,
     n = min(cfg.eval_shapes, len(data))
     for kind, name in ((0, "fine"), (1, "coarse")):
         rng = np.random.default_rng([cfg.seed, 999, kind])
+        # queries drawn in proportion whatever cfg.sharp_share is: comparable across recipes
         batch = data.batch(rng, n, model.config.n_points, 4096, cfg.near_fraction, 1.0,
                            shapes=np.arange(n), kinds=np.full(n, kind))
         batch = {k: v.to(device) for k, v in batch.items()}

@@ -87,6 +87,11 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def key(row: dict) -> tuple:
+    """What makes two measured rows the same measurement."""
+    return row["lever"], row["steps"], row["eval"]["n_shapes"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", default="runs/pairs-classroom-s0")
@@ -111,7 +116,6 @@ def main() -> None:
         return
     json_path = results / "levers.json"
     done = json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
-    key = lambda r: (r["lever"], r["steps"], r["eval"]["n_shapes"])  # noqa: E731
     have = {key(r) for r in done["rows"]}
     commit = git_commit()   # read now: a run takes minutes and HEAD may move meanwhile
     for name in args.only or list(LEVERS):

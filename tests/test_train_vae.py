@@ -163,14 +163,15 @@ def test_eval_vae_preview_draws_one_shape_per_family(trained, pairs, tmp_path, c
 def test_sharp_share_draws_near_queries_from_the_tightest_sigma(pairs):
     from dg3dlab.train import VAETrainingData
 
-    data = VAETrainingData(PairDataset(pairs, "train"))
-    sigmas = PairDataset(pairs, "train").manifest["config"]["near_sigmas"]
+    dataset = PairDataset(pairs, "train")
+    data = VAETrainingData(dataset)
+    sigmas = dataset.manifest["config"]["near_sigmas"]
     # the block called sharp really is the tightest σ's: its samples sit closer to the surface
     sharp_sdf = np.abs(data.sdf[:, 0, data.sharp_indices].astype(float))
     other_sdf = np.abs(data.sdf[:, 0, data.other_near_indices].astype(float))
     assert np.median(sharp_sdf) < 0.5 * np.median(other_sdf), sigmas
     n_queries, near_fraction = 64, 0.75
-    n_near = 48
+    n_near = 48   # round(64 · 0.75): the last 48 queries of each row are the near-surface ones
     for share, expect_sharp in ((1.0, n_near), (0.0, 0), (0.25, 12)):
         rng = np.random.default_rng(3)
         batch = data.batch(rng, 2, 128, n_queries, near_fraction, 1.0,
@@ -189,3 +190,6 @@ def test_sharp_share_draws_near_queries_from_the_tightest_sigma(pairs):
         qi = np.concatenate([rng_b.integers(0, data.n_uniform, n_queries - n_near),
                              rng_b.integers(data.n_uniform, s_total, n_near)])
         np.testing.assert_array_equal(got["queries"][row].numpy(), data.sdf_points[s, k, qi])
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="sharp_share"):
+            data.batch(np.random.default_rng(0), 1, 16, 8, 0.5, 1.0, sharp_share=bad)

@@ -90,11 +90,17 @@ def pair_family(index: int, families: tuple[str, ...] = FAMILIES) -> str:
     return families[index % len(families)]
 
 
+def near_sample_blocks(n_uniform: int, n_near: int, n_sigmas: int) -> list[np.ndarray]:
+    """Indices into a pair's SDF samples of each σ's near-surface block (in ``near_sigmas`` order):
+    :func:`sdf_samples` lays out ``n_uniform`` uniform samples, then one block per σ."""
+    return [n_uniform + ix for ix in np.array_split(np.arange(n_near), n_sigmas)]
+
+
 def sdf_samples(sdf: SDFFunction, surface: np.ndarray, n_uniform: int, n_near: int,
                 sigmas: tuple[float, ...], bound: float, rng: np.random.Generator):
     """(S, 3) sample positions and (S,) signed distances: uniform + near-surface Gaussian."""
     uniform = rng.uniform(-bound, bound, (n_uniform, 3))
-    per_sigma = np.array_split(np.arange(n_near), len(sigmas))
+    per_sigma = near_sample_blocks(0, n_near, len(sigmas))
     near = [surface[rng.integers(0, len(surface), len(ix))] + rng.normal(0, s, (len(ix), 3))
             for ix, s in zip(per_sigma, sigmas)]
     pts = np.clip(np.concatenate([uniform, *near]), -bound, bound).astype(np.float32)
