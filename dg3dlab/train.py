@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -38,6 +39,9 @@ class VAETrainConfig:
     truncation:    SDF targets are clamped to ±truncation (a truncated-SDF regression)
     anchor_jitter: σ (world units) of Gaussian noise on the anchors a *local* decoder reads,
                    so it still decodes well from matched coarse query points (≈ 0.01 away)
+    ema_decay:     None: the checkpoint holds the last weights. A decay d: it holds their
+                   exponential moving average over the last ~1/(1 − d) steps (:class:`WeightEMA`),
+                   which is also what the periodic held-out evaluation measures
     """
 
     steps: int = 12000
@@ -55,6 +59,7 @@ class VAETrainConfig:
     kl_weight: float = 1e-4
     fine_fraction: float = 0.75
     anchor_jitter: float = 0.0
+    ema_decay: float | None = None
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 16
@@ -237,6 +242,58 @@ class _StepModule(torch.nn.Module):
         return self.step_loss(rng, gen)
 
 
+class WeightEMA:
+    """An exponential moving average of a model's weights (Polyak averaging), kept beside it.
+
+    After the t-th optimiser step every floating-point tensor of the average moves toward the
+    model's by a share 1 − d_t, d_t = min(decay, (1 + t) / (10 + t)): the first steps follow
+    the weights closely (no pull toward the random initialisation), later ones average about
+    the last 1 / (1 − decay) steps. Integer buffers are copied. ``swapped_in`` lends the
+    average to the model (for an evaluation) and puts the trained weights back.
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float):
+        if not 0.0 <= decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1), got {decay}")
+        self.decay, self.updates = float(decay), 0
+        # state_dict() tensors share storage with the parameters: the optimiser's in-place
+        # updates (and load_state_dict's copies) show through these references
+        self._live = model.state_dict()
+        self.average = {k: v.detach().clone() for k, v in self._live.items()}
+        self._float = [k for k, v in self._live.items() if v.is_floating_point()]
+
+    def share(self) -> float:
+        """1 − d_t for the next update: how far it moves the average toward the weights."""
+        t = self.updates + 1
+        return 1.0 - min(self.decay, (1 + t) / (10 + t))
+
+    @torch.no_grad()
+    def update(self) -> None:
+        torch._foreach_lerp_([self.average[k] for k in self._float],
+                             [self._live[k] for k in self._float], self.share())
+        for k, v in self._live.items():
+            if not v.is_floating_point():
+                self.average[k].copy_(v)
+        self.updates += 1
+
+    def state_dict(self) -> dict:
+        return {"decay": self.decay, "updates": self.updates, "average": self.average}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.updates = int(state["updates"])
+        for k, v in state["average"].items():
+            self.average[k].copy_(v)
+
+    @contextmanager
+    def swapped_in(self, model: torch.nn.Module):
+        trained = {k: v.detach().clone() for k, v in self._live.items()}
+        model.load_state_dict(self.average)
+        try:
+            yield
+        finally:
+            model.load_state_dict(trained)
+
+
 class TrainingRun:
     """The loop every trainer shares: AdamW + warm-up/cosine schedule, exact resume, per-step
     generators, a smoothed loss, timing, progress, periodic evaluation and atomic checkpoints.
@@ -246,7 +303,9 @@ class TrainingRun:
     ``kind`` names the weights checkpoint (the state file is ``kind + "-train"``); ``identity``
     holds what must match to resume (configs, the VAE's sha256 …) and goes into every checkpoint
     with ``info``. ``cfg`` needs steps, lr, weight_decay, grad_clip, bf16, seed, eval_every,
-    checkpoint_every, warmup and min_lr_ratio.
+    checkpoint_every, warmup and min_lr_ratio; an optional ``ema_decay`` (None: off) makes the
+    weights checkpoint, and the periodic evaluation, the weights' moving average
+    (:class:`WeightEMA`; the state file keeps both).
     """
 
     def __init__(self, out: str | Path, kind: str, model: torch.nn.Module, cfg, identity: dict,
@@ -257,6 +316,8 @@ class TrainingRun:
         self.opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
                                      betas=(0.9, 0.99))
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lambda s: lr_factor(s, cfg))
+        decay = getattr(cfg, "ema_decay", None)
+        self.ema = WeightEMA(model, decay) if decay is not None else None
         self.start, self.history, self.elapsed = 0, [], 0.0
         # bf16 only where the hardware has it: emulated bf16 is ~2× slower than fp32
         self.precision = training_precision(device, cfg.bf16)
@@ -273,15 +334,19 @@ class TrainingRun:
         load_state_strict(self.model, state["model"], self.spath)
         self.opt.load_state_dict(state["optimizer"])
         self.sched.load_state_dict(state["scheduler"])
+        if self.ema is not None:
+            self.ema.load_state_dict(state["ema"])
         self.start, self.history, self.elapsed = state["step"], state["history"], state["seconds"]
 
     def save(self, step: int) -> None:
         common = {**self.identity, **self.info, "history": self.history, "step": step,
                   "seconds": self.elapsed}
-        save_checkpoint(self.out, {"kind": self.kind, "model": self.model.state_dict(), **common})
+        weights = self.ema.average if self.ema is not None else self.model.state_dict()
+        save_checkpoint(self.out, {"kind": self.kind, "model": weights, **common})
+        extra = {"ema": self.ema.state_dict()} if self.ema is not None else {}
         save_checkpoint(self.spath, {"kind": self.kind + "-train", "model": self.model.state_dict(),
                                      "optimizer": self.opt.state_dict(),
-                                     "scheduler": self.sched.state_dict(), **common})
+                                     "scheduler": self.sched.state_dict(), **extra, **common})
 
     def run(self, step_loss, evaluate, loss_name: str, progress: bool = True,
             stop_after: int | None = None, desc: str = "train") -> TrainResult:
@@ -322,6 +387,8 @@ class TrainingRun:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             self.opt.step()
             self.sched.step()
+            if self.ema is not None:
+                self.ema.update()
             if world > 1:   # log the whole global batch's loss, not this process's share
                 logged = mean_over_processes({"_value": value, **instant})
                 value, instant = logged.pop("_value"), logged
@@ -334,9 +401,11 @@ class TrainingRun:
                 bar.update(1)
                 bar.set_postfix({loss_name: f"{running:.4f}", **{k: f"{v:.3f}" for k, v in instant.items()}})
             if main and (done % cfg.eval_every == 0 or done == cfg.steps):
+                with self.ema.swapped_in(model) if self.ema is not None else nullcontext():
+                    held_out = evaluate()
                 record = {"step": done, "seconds": round(self.elapsed, 1), "precision": self.precision,
                           loss_name: running,
-                          **instant, "lr": self.sched.get_last_lr()[0], **evaluate()}
+                          **instant, "lr": self.sched.get_last_lr()[0], **held_out}
                 self.history.append(record)
                 if bar is not None:
                     bar.write(json.dumps({k: round(v, 5) if isinstance(v, float) else v

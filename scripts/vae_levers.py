@@ -34,6 +34,11 @@ LEVERS: dict[str, tuple[str, dict]] = {
     "sharp": ("80 % of near-surface queries at σ = 0.005 (default: half)", {"sharp_share": 0.8}),
     "fine-only": ("fine shapes only in a batch (default: 75 %)", {"fine_fraction": 1.0}),
     "tight-truncation": ("SDF truncated at ±0.02 (default: ±0.05)", {"truncation": 0.02}),
+    # the same optimiser trajectory as baseline (averaging only reads the weights): the row
+    # isolates the average exactly; 0.995 ≈ the last 200 of 1 500 steps
+    "ema": ("the checkpoint is the weights' moving average, decay 0.995 (default: last weights)",
+            {"ema_decay": 0.995}),
+    "lr-2e-3": ("peak learning rate 2e-3 (default: 1e-3)", {"lr": 2e-3}),
 }
 
 

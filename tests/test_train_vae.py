@@ -10,7 +10,8 @@ from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.errors import CheckpointError
 from dg3dlab.geometry.grid import EmptySurfaceError
-from dg3dlab.train import build_vae_from_checkpoint, lr_factor, state_path, train_vae, vae_presets
+from dg3dlab.train import (WeightEMA, build_vae_from_checkpoint, lr_factor, state_path, train_vae,
+                           vae_presets)
 
 MODEL, TRAIN = vae_presets("smoke")
 TRAIN = replace(TRAIN, steps=12, eval_every=6, checkpoint_every=6)
@@ -193,3 +194,47 @@ def test_sharp_share_draws_near_queries_from_the_tightest_sigma(pairs):
     for bad in (-0.1, 1.5):
         with pytest.raises(ValueError, match="sharp_share"):
             data.batch(np.random.default_rng(0), 1, 16, 8, 0.5, 1.0, sharp_share=bad)
+
+
+def test_weight_ema_closed_form_and_swap():
+    # weights held at w after starting from w0: the average is w + (w0 − w)·Π d_t,
+    # d_t = min(decay, (1 + t) / (10 + t)) — hand-computed factors, not the class's own
+    model = torch.nn.Linear(3, 2)
+    w0 = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    ema = WeightEMA(model, decay=0.3)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.fill_(2.0)
+    for _ in range(4):
+        ema.update()
+    factor = (2 / 11) * (3 / 12) * 0.3 * 0.3          # t = 1, 2 follow the warm-up; t ≥ 3 → 0.3
+    for k, v in ema.average.items():
+        np.testing.assert_allclose(v.numpy(), 2.0 + (w0[k].numpy() - 2.0) * factor, rtol=1e-6)
+    with ema.swapped_in(model):
+        assert torch.equal(model.weight, ema.average["weight"])
+    assert (model.weight == 2.0).all() and (model.bias == 2.0).all()   # trained weights back
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="ema_decay"):
+            WeightEMA(model, bad)
+
+
+def test_ema_checkpoint_is_the_average_and_training_is_unchanged(trained, pairs, tmp_path):
+    cfg = replace(TRAIN, ema_decay=0.9)
+    out = tmp_path / "ema.pt"
+    run = train_vae(out, MODEL, cfg, pairs, progress=False)
+    state = load_checkpoint(state_path(out), "vae-train")
+    plain = _weights(trained.checkpoint)
+    # the optimiser's trajectory is the plain run's: averaging only reads the weights
+    assert all(torch.equal(state["model"][k], plain[k]) for k in plain)
+    shipped = _weights(out)
+    assert all(torch.equal(shipped[k], state["ema"]["average"][k]) for k in shipped)
+    assert state["ema"]["updates"] == TRAIN.steps
+    assert any(not torch.allclose(shipped[k], plain[k]) for k in plain if plain[k].is_floating_point())
+    # the periodic evaluation measured the average, not the last weights
+    assert run.history[-1]["fine_sdf_l1"] != trained.history[-1]["fine_sdf_l1"]
+    # and an interrupted EMA run resumes to the same average
+    again = tmp_path / "ema-resumed.pt"
+    train_vae(again, MODEL, cfg, pairs, progress=False, stop_after=5)
+    train_vae(again, MODEL, cfg, pairs, resume=True, progress=False)
+    resumed = _weights(again)
+    assert all(torch.equal(resumed[k], shipped[k]) for k in shipped)
