@@ -41,6 +41,9 @@ LEVERS: dict[str, tuple[str, dict]] = {
     "lr-2e-3": ("peak learning rate 2e-3 (default: 1e-3)", {"lr": 2e-3}),
     # the shipped VAE's posterior σ is ~0.2 against a spread of μ ~0.9: noisy z in training
     "low-kl": ("KL weight 1e-5 (default: 1e-4)", {"kl_weight": 1e-5}),
+    # not a lever: the same recipe from another seed (initialisation and every draw), to show
+    # how far two rows can differ by chance
+    "baseline-seed1": ("the classroom recipe, seed 1 (default: 0)", {"seed": 1}),
 }
 
 
