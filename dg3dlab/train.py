@@ -261,6 +261,7 @@ class WeightEMA:
         self._live = model.state_dict()
         self.average = {k: v.detach().clone() for k, v in self._live.items()}
         self._float = [k for k, v in self._live.items() if v.is_floating_point()]
+        self._other = [k for k, v in self._live.items() if not v.is_floating_point()]
 
     def share(self) -> float:
         """1 − d_t for the next update: how far it moves the average toward the weights."""
@@ -271,9 +272,8 @@ class WeightEMA:
     def update(self) -> None:
         torch._foreach_lerp_([self.average[k] for k in self._float],
                              [self._live[k] for k in self._float], self.share())
-        for k, v in self._live.items():
-            if not v.is_floating_point():
-                self.average[k].copy_(v)
+        for k in self._other:
+            self.average[k].copy_(self._live[k])
         self.updates += 1
 
     def state_dict(self) -> dict:

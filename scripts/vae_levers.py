@@ -39,7 +39,7 @@ LEVERS: dict[str, tuple[str, dict]] = {
     "ema": ("the checkpoint is the weights' moving average, decay 0.995 (default: last weights)",
             {"ema_decay": 0.995}),
     "lr-2e-3": ("peak learning rate 2e-3 (default: 1e-3)", {"lr": 2e-3}),
-    # the shipped VAE's posterior σ is ~0.2 against a spread of μ ~0.9: noisy z in training
+    # a smaller KL term lets the posterior narrow: less noise in the z the decoder trains on
     "low-kl": ("KL weight 1e-5 (default: 1e-4)", {"kl_weight": 1e-5}),
     # not a lever: the same recipe from another seed (initialisation and every draw), to show
     # how far two rows can differ by chance
