@@ -129,13 +129,14 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     import os
 
     from . import bench_models as bm
-    from .hardware import native_bf16, training_precision
+    from .hardware import native_bf16, retain_freed_memory, training_precision
 
     def say(msg):
         if progress:
             print(f"bench: {msg}", flush=True)
 
     t_start = time.perf_counter()
+    retain_freed_memory()   # as the library's hot paths (decoding, training) do
     say("micro benchmarks (fps, nn, sdf, marching cubes)")
     rows = run_bench(quick)
     say("matmul peak")
@@ -148,6 +149,10 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     train_rows, mfu = bm.bench_training(quick, peaks)
     say("decoder throughput")
     decode_rows, decode = bm.bench_decode(quick, peaks)
+    say("decoder: freed memory kept vs glibc's default allocator (fresh processes)")
+    alloc_rows, allocator = bm.bench_allocator(quick)
+    decode_rows += alloc_rows
+    decode["allocator"] = allocator
     say("refine latency")
     refine_rows, refine = bm.bench_refine(quick)
     say("scaling with M and N")

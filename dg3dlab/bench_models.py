@@ -10,7 +10,11 @@ checkpoints when they exist.
 
 from __future__ import annotations
 
+import json
+import os
 import resource
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -148,6 +152,51 @@ def _decoder_and_latent():
     cfg = VAE_PRESETS["classroom"]
     return (VecSetVAE(cfg).eval(), torch.randn(1, cfg.n_tokens, cfg.latent_channels),
             torch.rand(1, cfg.n_tokens, 3) - 0.5)
+
+
+# One dense grid decode of the shipped VAE in a fresh interpreter: argv resolution, repeats.
+_FRESH_DECODE = """
+import json, sys
+import numpy as np
+from dg3dlab.bench import best_of
+from dg3dlab.bench_models import _decoder_and_latent
+from dg3dlab.geometry.grid import grid_points
+from dg3dlab.hardware import retain_freed_memory
+model, z, anchors = _decoder_and_latent()
+sdf = model.sdf_function(z, anchors)
+pts = grid_points(int(sys.argv[1])).astype(np.float32)
+seconds = best_of(lambda: sdf(pts), int(sys.argv[2]))
+print(json.dumps({"seconds": seconds, "memory_retained": retain_freed_memory()}))
+"""
+
+
+def decode_in_fresh_process(resolution: int, repeat: int, default_malloc: bool) -> dict:
+    """{"seconds", "memory_retained"}: a dense ``resolution``³ decode, best of ``repeat``, timed in
+    a new Python process — the only way to time glibc's default allocator once this process
+    has retained its freed memory (:func:`dg3dlab.hardware.retain_freed_memory`)."""
+    env = {**os.environ, "DG3DLAB_MALLOC": "default"} if default_malloc else {
+        k: v for k, v in os.environ.items() if k != "DG3DLAB_MALLOC"}
+    done = subprocess.run([sys.executable, "-c", _FRESH_DECODE, str(resolution), str(repeat)],
+                          env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def bench_allocator(quick: bool) -> tuple[list[BenchRow], dict]:
+    """The dense classroom decode with freed memory retained against glibc's defaults, each in
+    a fresh process (alternated: a busy machine's drift hits both alike)."""
+    r, repeat = (32, 2) if quick else (64, 2)
+    runs = {"kept": [], "default": []}
+    for _ in range(1 if quick else 2):
+        runs["kept"].append(decode_in_fresh_process(r, repeat, default_malloc=False))
+        runs["default"].append(decode_in_fresh_process(r, repeat, default_malloc=True))
+    kept = min(x["seconds"] for x in runs["kept"])
+    default = min(x["seconds"] for x in runs["default"])
+    retained = all(x["memory_retained"] for x in runs["kept"])
+    what = "freed memory kept" if retained else "allocator untouched (not glibc, or opted out)"
+    row = BenchRow(f"decoder {r}^3 dense queries, {what} (fresh process)", kept,
+                   "glibc's default allocator (fresh process)", default, r ** 3)
+    return [row], {"resolution": r, "kept_seconds": kept, "default_seconds": default,
+                   "memory_retained": retained, "speedup": default / kept}
 
 
 def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:

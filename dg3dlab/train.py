@@ -24,7 +24,7 @@ from .data.pairs import PairDataset, near_sample_blocks
 from .distributed import (batch_shard, is_main_process, keep_local, mean_over_processes, randn_local,
                           rank_and_world)
 from .errors import CheckpointError, DataError
-from .hardware import training_precision
+from .hardware import retain_freed_memory, training_precision
 from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
 
 
@@ -356,6 +356,7 @@ class TrainingRun:
         # gates) drive Adam's second moments there: flushing made a flow step 4× faster. The
         # flag is process-wide CPU state (numpy sees it too), so it holds only while training.
         torch.set_flush_denormal(True)
+        retain_freed_memory()   # a step's activations reuse the last step's pages
         try:
             return self._loop(step_loss, evaluate, loss_name, progress, stop_after, desc)
         finally:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from dg3dlab._atomic import atomic_write_text
@@ -28,38 +28,56 @@ from dg3dlab._provenance import git_commit, machine
 from dg3dlab.evaluate import evaluate_vae
 from dg3dlab.train import build_vae_from_checkpoint, train_vae, vae_presets
 
-# name → (what changes, VAETrainConfig overrides); "baseline" is the classroom recipe itself
-LEVERS: dict[str, tuple[str, dict]] = {
-    "baseline": ("the classroom recipe", {}),
-    "sharp": ("80 % of near-surface queries at σ = 0.005 (default: half)", {"sharp_share": 0.8}),
-    "fine-only": ("fine shapes only in a batch (default: 75 %)", {"fine_fraction": 1.0}),
-    "tight-truncation": ("SDF truncated at ±0.02 (default: ±0.05)", {"truncation": 0.02}),
+@dataclass(frozen=True)
+class Lever:
+    what: str                                            # what changes against the classroom recipe
+    train: dict = field(default_factory=dict)            # VAETrainConfig overrides
+    model: dict = field(default_factory=dict)            # VAEConfig overrides
+    steps_share: float = 1.0   # of --steps: a costlier step gets fewer steps, for the same wall time
+
+
+# "baseline" is the classroom recipe itself
+LEVERS: dict[str, Lever] = {
+    "baseline": Lever("the classroom recipe"),
+    "sharp": Lever("80 % of near-surface queries at σ = 0.005 (default: half)", {"sharp_share": 0.8}),
+    "fine-only": Lever("fine shapes only in a batch (default: 75 %)", {"fine_fraction": 1.0}),
+    "tight-truncation": Lever("SDF truncated at ±0.02 (default: ±0.05)", {"truncation": 0.02}),
     # the same optimiser trajectory as baseline (averaging only reads the weights): the row
     # isolates the average exactly; 0.995 ≈ the last 200 of 1 500 steps
-    "ema": ("the checkpoint is the weights' moving average, decay 0.995 (default: last weights)",
-            {"ema_decay": 0.995}),
-    "lr-2e-3": ("peak learning rate 2e-3 (default: 1e-3)", {"lr": 2e-3}),
+    "ema": Lever("the checkpoint is the weights' moving average, decay 0.995 (default: last weights)",
+                 {"ema_decay": 0.995}),
+    "lr-2e-3": Lever("peak learning rate 2e-3 (default: 1e-3)", {"lr": 2e-3}),
     # a smaller KL term lets the posterior narrow: less noise in the z the decoder trains on
-    "low-kl": ("KL weight 1e-5 (default: 1e-4)", {"kl_weight": 1e-5}),
+    "low-kl": Lever("KL weight 1e-5 (default: 1e-4)", {"kl_weight": 1e-5}),
     # not a lever: the same recipe from another seed (initialisation and every draw), to show
     # how far two rows can differ by chance
-    "baseline-seed1": ("the classroom recipe, seed 1 (default: 0)", {"seed": 1}),
+    "baseline-seed1": Lever("the classroom recipe, seed 1 (default: 0)", {"seed": 1}),
+    # capacity at the same wall time: a 512-token step took ~1.6× a 256-token one here, so it
+    # gets 950 of the 1 500 steps (each local-decoder query still reads its 16 nearest tokens,
+    # which now cover half the surface each)
+    "tokens-512": Lever("512 tokens (default: 256), 950 steps for the same wall time",
+                        model={"n_tokens": 512}, steps_share=950 / 1500),
+    # the same for width: a 192-wide step (2.2× the parameters) also took ~1.6× a 128-wide one
+    "width-192": Lever("width 192 (default: 128), 950 steps for the same wall time",
+                       model={"width": 192}, steps_share=950 / 1500),
 }
 
 
-def run_lever(name: str, overrides: dict, steps: int, shapes: int, data: str, out: Path) -> dict:
+def run_lever(name: str, lever: Lever, budget: int, shapes: int, data: str, out: Path) -> dict:
+    steps = round(budget * lever.steps_share)
     model_cfg, train_cfg = vae_presets("classroom", steps=steps)
-    train_cfg = replace(train_cfg, **overrides)
+    model_cfg, train_cfg = replace(model_cfg, **lever.model), replace(train_cfg, **lever.train)
     t0 = time.perf_counter()
     result = train_vae(out / name / "vae.pt", model_cfg, train_cfg, data, resume=True,
                        preset="classroom")
     model, _ = build_vae_from_checkpoint(result.checkpoint)
     report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03)
-    return {"lever": name, "overrides": overrides, "steps": steps,
+    return {"lever": name, "overrides": lever.train, "model_overrides": lever.model,
+            "steps": steps, "budget_steps": budget,
             "train_seconds": round(result.seconds, 1),
             "wall_seconds": round(time.perf_counter() - t0, 1),
             "final_heldout_batch": result.final, "eval": report.as_json(),
-            "train_config": asdict(train_cfg)}
+            "train_config": asdict(train_cfg), "model_config": asdict(model_cfg)}
 
 
 # name → VAEConfig overrides applied to a trained model at evaluation only
@@ -90,7 +108,7 @@ def markdown(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e, fin = r["eval"], r["final_heldout_batch"]
-        lines.append(f"| {r['lever']} | {LEVERS.get(r['lever'], ('?',))[0]} | {r['train_seconds'] / 60:.1f} "
+        lines.append(f"| {r['lever']} | {LEVERS[r['lever']].what if r['lever'] in LEVERS else '?'} | {r['train_seconds'] / 60:.1f} "
                      f"| {fin.get('fine_sign_acc_near', float('nan')):.3f} | {e['vae_fine']['iou']:.3f} "
                      f"| {e['vae_fine']['chamfer_l1']:.4f} | {e['vae_fine']['fscore']:.3f} "
                      f"| {e['headroom']:.2f} |")
@@ -98,8 +116,8 @@ def markdown(rows: list[dict]) -> str:
 
 
 def key(row: dict) -> tuple:
-    """What makes two measured rows the same measurement."""
-    return row["lever"], row["steps"], row["eval"]["n_shapes"]
+    """What makes two measured rows the same measurement (the step budget, not the steps taken)."""
+    return row["lever"], row.get("budget_steps", row["steps"]), row["eval"]["n_shapes"]
 
 
 def main() -> None:
@@ -132,7 +150,7 @@ def main() -> None:
         if (name, args.steps, args.shapes) in have:
             print(f"{name}: already measured at {args.steps} steps, {args.shapes} shapes")
             continue
-        row = run_lever(name, LEVERS[name][1], args.steps, args.shapes, args.data, Path(args.out))
+        row = run_lever(name, LEVERS[name], args.steps, args.shapes, args.data, Path(args.out))
         row.update(commit=commit, machine=machine())
         done["rows"] = [r for r in done["rows"] if key(r) != key(row)] + [row]
         done["command"] = "python scripts/vae_levers.py --steps N --shapes S [--only ...]"

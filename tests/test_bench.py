@@ -1,5 +1,8 @@
 """Benchmark plumbing against closed forms (timings themselves are a command, not a test)."""
 
+import platform
+
+import pytest
 import torch
 
 from dg3dlab.bench import TARGETS, BenchRow, format_summary
@@ -80,3 +83,15 @@ def test_markdown_tables_come_from_the_result():
     assert "| `nn_match_ms` <= 10 | 4 | yes |" in text
     assert "| `grid_decode_points_per_s` >= 1e+06 | 9.6e+05 | **no** |" in text
     assert "commit abc1234" in text and "fp32 120 GFLOP/s, bf16 1.2 GFLOP/s" in text
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_allocator_baseline_really_runs_with_glibc_defaults():
+    """The bench's "glibc's default allocator" row is timed in a process that left malloc alone,
+    its other side in one that retained freed memory."""
+    from dg3dlab.bench_models import decode_in_fresh_process
+
+    baseline = decode_in_fresh_process(8, 1, default_malloc=True)
+    kept = decode_in_fresh_process(8, 1, default_malloc=False)
+    assert (baseline["memory_retained"], kept["memory_retained"]) == (False, True)
+    assert baseline["seconds"] > 0 and kept["seconds"] > 0

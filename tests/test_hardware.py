@@ -1,5 +1,10 @@
 """Precision choice: bf16 autocast only where the hardware computes bf16."""
 
+import os
+import platform
+import subprocess
+import sys
+
 import pytest
 
 from dg3dlab import hardware
@@ -46,3 +51,57 @@ def test_training_records_its_precision(smoke_pairs, tmp_path, monkeypatch):
     result = train_vae(tmp_path / "v.pt", model_cfg, replace(train_cfg, steps=2, bf16=True),
                        smoke_pairs, progress=False)
     assert result.precision == "fp32" and result.history[-1]["precision"] == "fp32"
+
+
+# --- retain_freed_memory: glibc keeps freed blocks for reuse --------------------------------
+_GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+
+_MLP_FAULTS = """
+import resource, torch
+from dg3dlab.hardware import retain_freed_memory
+print(retain_freed_memory())
+F = torch.nn.functional
+x, w1, w2 = torch.randn(4096, 128), torch.randn(512, 128), torch.randn(128, 512)
+def mlp():   # a decoder chunk's MLP: 8 MB activations, allocated and freed each pass
+    return F.linear(F.gelu(F.linear(x, w1)), w2)
+for _ in range(3):
+    mlp()
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(20):
+    mlp()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def _fresh(code: str, **env: str) -> list[str]:
+    clean = {k: v for k, v in os.environ.items()
+             if k not in ("DG3DLAB_MALLOC", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")}
+    done = subprocess.run([sys.executable, "-c", code], env={**clean, **env}, check=True,
+                          capture_output=True, text=True)
+    return done.stdout.split()
+
+
+@pytest.mark.skipif(not _GLIBC, reason="mallopt is glibc's")
+def test_retained_memory_spares_the_page_faults_of_each_chunk():
+    applied, kept = _fresh(_MLP_FAULTS)
+    untouched, default = _fresh(_MLP_FAULTS, DG3DLAB_MALLOC="default")
+    assert (applied, untouched) == ("True", "False")
+    # glibc's defaults hand the 8 MB blocks back and fault them in again on every pass
+    # (measured: 16 288 minor faults against 2 048 for these 20 passes)
+    assert int(default) > 4 * int(kept), (default, kept)
+
+
+@pytest.mark.skipif(not _GLIBC, reason="mallopt is glibc's")
+def test_a_users_own_malloc_settings_are_left_alone():
+    code = "from dg3dlab.hardware import retain_freed_memory; print(retain_freed_memory())"
+    assert _fresh(code, MALLOC_TRIM_THRESHOLD_="1048576") == ["False"]
+    assert _fresh(code) == ["True"]
+
+
+def test_retain_freed_memory_is_a_no_op_off_glibc(monkeypatch):
+    hardware.retain_freed_memory.cache_clear()
+    monkeypatch.setattr(hardware.platform, "system", lambda: "Darwin")
+    try:
+        assert hardware.retain_freed_memory() is False
+    finally:
+        hardware.retain_freed_memory.cache_clear()

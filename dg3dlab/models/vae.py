@@ -30,6 +30,7 @@ from torch import nn
 
 from dg3dlab.distributed import randn_local, spawn_local
 from dg3dlab.geometry.sampling import morton_order, two_stage_downsample
+from dg3dlab.hardware import retain_freed_memory
 from dg3dlab.models.attention import (CrossAttentionBlock, LocalCrossAttentionBlock,
                                       SelfAttentionBlock, knn_index, knn_mask)
 from dg3dlab.models.embedding import FourierEmbedding
@@ -257,6 +258,7 @@ class VecSetVAE(nn.Module):
         """
         if z.ndim != 3 or z.shape[0] != 1:
             raise ValueError(f"sdf_function takes one latent of shape (1, M, C), got {tuple(z.shape)}")
+        retain_freed_memory()   # each chunk's activations reuse the last one's pages
         param = next(self.parameters())
         with torch.no_grad():
             tokens = self.decode(z.to(param.device, param.dtype))               # (1, M, W)
