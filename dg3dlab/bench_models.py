@@ -39,12 +39,15 @@ def count_flops(fn) -> int:
     return int(counter.get_total_flops())
 
 
-def _vae_step_fn(bf16: bool):
+def _vae_step_fn(bf16: bool, **model_overrides):
+    """A classroom VAE training step on a random batch (``model_overrides``: VAEConfig fields)."""
+    from dataclasses import replace
+
     from .models.vae import VAE_PRESETS, VecSetVAE
     from .train import VAE_TRAIN_PRESETS, vae_loss
 
     torch.manual_seed(0)
-    cfg = VAE_PRESETS["classroom"]
+    cfg = replace(VAE_PRESETS["classroom"], **model_overrides)
     tc = VAE_TRAIN_PRESETS["classroom"]
     model = VecSetVAE(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -154,49 +157,69 @@ def _decoder_and_latent():
             torch.rand(1, cfg.n_tokens, 3) - 0.5)
 
 
-# One dense grid decode of the shipped VAE in a fresh interpreter: argv resolution, repeats.
-_FRESH_DECODE = """
+# One timing in a fresh interpreter — argv: what ("decode" dense, "band" narrow band, "vae-step"),
+# resolution, repeats — printed as JSON with whether freed memory was retained.
+_FRESH_TIMING = """
 import json, sys
 import numpy as np
+import torch
 from dg3dlab.bench import best_of
-from dg3dlab.bench_models import _decoder_and_latent
-from dg3dlab.geometry.grid import grid_points
+from dg3dlab.bench_models import _decoder_and_latent, _vae_step_fn
+from dg3dlab.geometry.grid import evaluate_grid_narrow_band, grid_points
 from dg3dlab.hardware import retain_freed_memory
-model, z, anchors = _decoder_and_latent()
-sdf = model.sdf_function(z, anchors)
-pts = grid_points(int(sys.argv[1])).astype(np.float32)
-seconds = best_of(lambda: sdf(pts), int(sys.argv[2]))
+what, r, repeat = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+if what == "vae-step":
+    retain_freed_memory()   # as TrainingRun does (a no-op under DG3DLAB_MALLOC=default)
+    torch.set_flush_denormal(True)
+    step, _ = _vae_step_fn(bf16=False)
+    step()
+    seconds = best_of(step, repeat)
+else:
+    model, z, anchors = _decoder_and_latent()
+    sdf = model.sdf_function(z, anchors)
+    pts = grid_points(r).astype(np.float32)
+    run = (lambda: sdf(pts)) if what == "decode" else (lambda: evaluate_grid_narrow_band(sdf, r))
+    seconds = best_of(run, repeat)
 print(json.dumps({"seconds": seconds, "memory_retained": retain_freed_memory()}))
 """
 
 
-def decode_in_fresh_process(resolution: int, repeat: int, default_malloc: bool) -> dict:
-    """{"seconds", "memory_retained"}: a dense ``resolution``³ decode, best of ``repeat``, timed in
-    a new Python process — the only way to time glibc's default allocator once this process
-    has retained its freed memory (:func:`dg3dlab.hardware.retain_freed_memory`)."""
+def time_in_fresh_process(what: str, resolution: int, repeat: int, default_malloc: bool) -> dict:
+    """{"seconds", "memory_retained"}: best of ``repeat`` of a dense ``resolution``³ decode
+    (``what="decode"``), a narrow-band one (``"band"``) or a classroom VAE training step
+    (``"vae-step"``), timed in a new Python process — the only way to time glibc's default
+    allocator once this process has retained its freed memory
+    (:func:`dg3dlab.hardware.retain_freed_memory`)."""
     env = {**os.environ, "DG3DLAB_MALLOC": "default"} if default_malloc else {
         k: v for k, v in os.environ.items() if k != "DG3DLAB_MALLOC"}
-    done = subprocess.run([sys.executable, "-c", _FRESH_DECODE, str(resolution), str(repeat)],
+    done = subprocess.run([sys.executable, "-c", _FRESH_TIMING, what, str(resolution), str(repeat)],
                           env=env, capture_output=True, text=True, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def bench_allocator(quick: bool) -> tuple[list[BenchRow], dict]:
-    """The dense classroom decode with freed memory retained against glibc's defaults, each in
-    a fresh process (alternated: a busy machine's drift hits both alike)."""
-    r, repeat = (32, 2) if quick else (64, 2)
-    runs = {"kept": [], "default": []}
-    for _ in range(1 if quick else 2):
-        runs["kept"].append(decode_in_fresh_process(r, repeat, default_malloc=False))
-        runs["default"].append(decode_in_fresh_process(r, repeat, default_malloc=True))
-    kept = min(x["seconds"] for x in runs["kept"])
-    default = min(x["seconds"] for x in runs["default"])
-    retained = all(x["memory_retained"] for x in runs["kept"])
-    what = "freed memory kept" if retained else "allocator untouched (not glibc, or opted out)"
-    row = BenchRow(f"decoder {r}^3 dense queries, {what} (fresh process)", kept,
-                   "glibc's default allocator (fresh process)", default, r ** 3)
-    return [row], {"resolution": r, "kept_seconds": kept, "default_seconds": default,
-                   "memory_retained": retained, "speedup": default / kept}
+    """Freed memory retained against glibc's defaults, each side in fresh processes, alternated
+    (a busy machine's drift hits both alike): a dense decode, the narrow-band decode the
+    library uses, and a VAE training step (the last two not in ``quick``)."""
+    cases = [("decode", 32, 2)] if quick else [("decode", 64, 2), ("band", 64, 3), ("vae-step", 0, 4)]
+    rows, detail = [], {}
+    for what, r, repeat in cases:
+        runs = {"kept": [], "default": []}
+        for _ in range(1 if quick else 2):
+            for side in runs:
+                runs[side].append(time_in_fresh_process(what, r, repeat, side == "default"))
+        kept = min(x["seconds"] for x in runs["kept"])
+        default = min(x["seconds"] for x in runs["default"])
+        retained = all(x["memory_retained"] for x in runs["kept"])
+        how = "freed memory kept" if retained else "allocator untouched (not glibc, or opted out)"
+        name = {"decode": f"decoder {r}^3 dense queries", "band": f"decode a {r}^3 grid, narrow band",
+                "vae-step": "VAE classroom train step, fp32"}[what]
+        rows.append(BenchRow(f"{name}, {how} (fresh process)", kept,
+                             "glibc's default allocator (fresh process)", default,
+                             1 if what == "vae-step" else r ** 3))
+        detail[what] = {"resolution": r or None, "kept_seconds": kept, "default_seconds": default,
+                        "memory_retained": retained, "speedup": default / kept}
+    return rows, detail
 
 
 def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:

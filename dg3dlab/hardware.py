@@ -117,13 +117,14 @@ def retain_freed_memory() -> bool:
     """Let this process reuse the memory it frees instead of handing it back to the OS at once
     (glibc only); True when applied. Called by the hot paths (grid decoding, training).
 
-    Why: a decoder chunk allocates tens of MB of activations — a (4096, 512) MLP layer is 8 MB
-    — and frees them at once. glibc gives blocks that large back to the kernel (``mmap``
-    above a threshold, heap trimming above another), so the next chunk's fresh pages are
-    zero-filled again by page faults: the bias copy into a linear layer's output and GELU's
-    output showed up as 25 % of a decode. With a 32 MiB mmap threshold and 256 MiB of free
-    heap kept, the classroom decoder's queries ran 1.6× faster (``dg3dlab bench`` measures it
-    against glibc's defaults in a fresh process: the "decoder … glibc's default allocator" row).
+    Why: a decoder chunk allocates tens of MB — a (4096, 512) MLP activation is 8 MB, the
+    k-nearest-token index of a 64³ grid 34 MB — and frees them at once. Under glibc's
+    defaults blocks that large go back to the kernel (``mmap`` above a threshold, heap
+    trimming above another), and the next chunk's fresh pages are zero-filled again by page
+    faults (``tests/test_hardware.py`` counts them: > 4× as many over 20 MLP passes). How much
+    time that costs depends on the pattern of sizes — glibc raises its threshold after each
+    large free — so ``dg3dlab bench`` times each side in fresh processes (the "… freed memory
+    kept (fresh process)" rows): see the README's performance section for the figures.
     The cost: up to 256 MiB freed memory stays with the process. Process-wide and lasting (it
     cannot be undone cleanly, and nothing needs it undone); ``DG3DLAB_MALLOC=default`` — or
     setting glibc's own ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` — leaves malloc

@@ -3,10 +3,15 @@
     python scripts/vae_levers.py [--steps 1500] [--shapes 30] [--only NAME ...]   # ~25 min a lever
 
 Each lever is the classroom recipe (``dg3dlab train-vae --preset classroom``) with one setting
-changed, trained from scratch for the same number of steps on the same 714 training pairs, then
+changed, trained from scratch for the same number of steps (a lever that makes each step costlier —
+more tokens, a wider model — gets fewer: the same wall time) on the same 714 training pairs, then
 evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03, 100 k metric points —
 ``dg3dlab eval-vae --max-shapes N --narrow-band 0.03``). A short budget ranks levers, it does not
 predict a 2-hour model's figures: every row is still worse than a long run.
+
+``--step-cost`` times a training step of each lever that changes the model against the recipe's
+(alternating, random batches; ``results/vae-levers/step_cost.json``): what a lever's share of the
+step budget, for the same wall time, rests on.
 
 ``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
 surface points given to the encoder, more tokens (FPS query points) than it was trained with.
@@ -20,6 +25,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
+
+import torch
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -103,6 +110,29 @@ def test_time_levers(checkpoint: str, shapes: int, data: str) -> list[dict]:
     return rows
 
 
+def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
+    """Seconds per training step (median) of each lever that changes the model, and of the
+    recipe, timed alternately in this process on random batches: what ``steps_share`` rests on."""
+    from statistics import median
+
+    from dg3dlab.bench_models import _vae_step_fn
+    from dg3dlab.hardware import retain_freed_memory
+
+    retain_freed_memory()                # as training does
+    torch.set_flush_denormal(True)
+    models = {"baseline": {}, **{n: lv.model for n, lv in LEVERS.items() if lv.model}}
+    fns = {n: _vae_step_fn(bf16=False, **over)[0] for n, over in models.items()}
+    times: dict[str, list[float]] = {n: [] for n in fns}
+    for _ in range(rounds):
+        for name, step in fns.items():
+            step()                                                   # warm-up
+            for _ in range(steps):
+                t0 = time.perf_counter()
+                step()
+                times[name].append(time.perf_counter() - t0)
+    return {n: median(t) for n, t in times.items()}
+
+
 def markdown(rows: list[dict]) -> str:
     lines = ["| lever | what changes | train min | near-surface sign acc. (fine) | IoU | CD-L1 | F@0.01 | headroom |",
              "|---|---|---|---|---|---|---|---|"]
@@ -130,11 +160,22 @@ def main() -> None:
     parser.add_argument("--results", default="results/vae-levers")
     parser.add_argument("--test-time", action="store_true",
                         help="evaluate the shipped checkpoint with test-time settings instead")
+    parser.add_argument("--step-cost", action="store_true",
+                        help="time a training step of each lever that changes the model instead")
     parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt",
                         help="the checkpoint --test-time evaluates")
     args = parser.parse_args()
 
     results = Path(args.results)
+    if args.step_cost:
+        costs = step_costs()
+        for name, sec in costs.items():
+            print(f"{name}: {sec:.3f} s a step, {sec / costs['baseline']:.2f}× the recipe's")
+        atomic_write_text(results / "step_cost.json", json.dumps(
+            {"command": "python scripts/vae_levers.py --step-cost", "commit": git_commit(),
+             "machine": machine(), "seconds_per_step": costs,
+             "relative": {n: s / costs["baseline"] for n, s in costs.items()}}, indent=1))
+        return
     if args.test_time:
         commit = git_commit()
         rows = test_time_levers(args.vae, args.shapes, args.data)

@@ -89,9 +89,9 @@ def test_markdown_tables_come_from_the_result():
 def test_allocator_baseline_really_runs_with_glibc_defaults():
     """The bench's "glibc's default allocator" row is timed in a process that left malloc alone,
     its other side in one that retained freed memory."""
-    from dg3dlab.bench_models import decode_in_fresh_process
+    from dg3dlab.bench_models import time_in_fresh_process
 
-    baseline = decode_in_fresh_process(8, 1, default_malloc=True)
-    kept = decode_in_fresh_process(8, 1, default_malloc=False)
+    baseline = time_in_fresh_process("band", 8, 1, default_malloc=True)
+    kept = time_in_fresh_process("band", 8, 1, default_malloc=False)
     assert (baseline["memory_retained"], kept["memory_retained"]) == (False, True)
     assert baseline["seconds"] > 0 and kept["seconds"] > 0
