@@ -1,13 +1,14 @@
 """Does the narrow-band decode give the dense decode's mesh? Measured on held-out pairs.
 
     python scripts/check_narrow_band.py --data runs/pairs-classroom-s0 [--every 3] [--band 0.02]
-        [--resolution 128] [--fine-band-cells 1.0]
+        [--resolution 128] [--fine-band-cells 1.0] [--hierarchy-from 64]
 
 For each chosen held-out pair, the shipped VAE encodes the fine and the coarse surface; each latent
 is decoded on the dense grid (64³ by default) and with ``evaluate_grid_narrow_band`` (from 96³ on
 seeded by its own half-resolution grid, with a band of ``--fine-band-cells`` fine spacings). Prints the signs that
 differ, the largest difference at the corners of crossing cells (what marching cubes reads), the
-fraction of grid points queried and the two timings.
+fraction of grid points queried and the two timings. ``--hierarchy-from R`` moves the resolution
+from which a grid is seeded by its half-resolution narrow band (the library's ``HIERARCHY_FROM``).
 """
 
 import argparse
@@ -15,11 +16,12 @@ import time
 
 import numpy as np
 
+import dg3dlab.geometry.grid as grid
 from dg3dlab.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
 from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, HIERARCHY_FROM,
-                                   _crossing_corners, evaluate_grid, evaluate_grid_narrow_band)
+                                   _crossing_corners, evaluate_grid)
 from dg3dlab.train import build_vae_from_checkpoint
 
 
@@ -30,7 +32,9 @@ def main() -> None:
     ap.add_argument("--band", type=float, default=DEFAULT_NARROW_BAND)
     ap.add_argument("--resolution", type=int, default=64)
     ap.add_argument("--fine-band-cells", type=float, default=DEFAULT_FINE_BAND_CELLS)
+    ap.add_argument("--hierarchy-from", type=int, default=HIERARCHY_FROM)
     args = ap.parse_args()
+    grid.HIERARCHY_FROM = args.hierarchy_from   # read by evaluate_grid_narrow_band at each call
     vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())
     dataset = PairDataset(args.data, "heldout")
     signs, worst, fractions, t_dense, t_band = 0, 0.0, [], 0.0, 0.0
@@ -42,7 +46,7 @@ def main() -> None:
             t0 = time.perf_counter()
             dense = evaluate_grid(fn, args.resolution)
             t1 = time.perf_counter()
-            sparse, fraction = evaluate_grid_narrow_band(fn, args.resolution, band=args.band,
+            sparse, fraction = grid.evaluate_grid_narrow_band(fn, args.resolution, band=args.band,
                                                          fine_band_cells=args.fine_band_cells)
             t2 = time.perf_counter()
             t_dense, t_band = t_dense + t1 - t0, t_band + t2 - t1
@@ -54,7 +58,7 @@ def main() -> None:
               f"  signs differing so far {signs}", flush=True)
     f = np.array(fractions)
     print(f"{len(f)} latents ({len(f) // 2} held-out pairs, fine + coarse), {args.resolution}^3, band {args.band}"
-          f" (fine band {args.fine_band_cells} cells from {HIERARCHY_FROM}^3 on):"
+          f" (fine band {args.fine_band_cells} cells from {args.hierarchy_from}^3 on):"
           f" {signs} signs differ from the dense grid; largest difference at crossing corners {worst:.2g};"
           f" queried {f.mean():.3f} of the grid (min {f.min():.3f}, max {f.max():.3f});"
           f" dense {t_dense:.1f} s, narrow band {t_band:.1f} s ({t_dense / t_band:.2f}x)")
