@@ -121,8 +121,8 @@ def retain_freed_memory() -> bool:
     k-nearest-token index of a 64³ grid 34 MB — and frees them at once. Under glibc's
     defaults blocks that large go back to the kernel (``mmap`` above a threshold, heap
     trimming above another), and the next chunk's fresh pages are zero-filled again by page
-    faults (``tests/test_hardware.py`` counts them: > 4× as many over 20 MLP passes). How much
-    time that costs depends on the pattern of sizes — glibc raises its threshold after each
+    faults (``tests/test_hardware.py``: a freed 16 MiB block goes back to the kernel under the
+    defaults and stays in the heap when retained). How much time that costs depends on the pattern of sizes — glibc raises its threshold after each
     large free — so ``dg3dlab bench`` times each side in fresh processes (the "… freed memory
     kept (fresh process)" rows): see the README's performance section for the figures.
     The cost: up to 256 MiB freed memory stays with the process. Process-wide and lasting (it

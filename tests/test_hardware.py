@@ -1,5 +1,6 @@
 """Precision choice: bf16 autocast only where the hardware computes bf16."""
 
+import ctypes
 import os
 import platform
 import subprocess
@@ -56,20 +57,26 @@ def test_training_records_its_precision(smoke_pairs, tmp_path, monkeypatch):
 # --- retain_freed_memory: glibc keeps freed blocks for reuse --------------------------------
 _GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
-_MLP_FAULTS = """
-import resource, torch
+# In a fresh interpreter (no torch: nothing has moved glibc's dynamic threshold yet), allocate
+# and free a 16 MiB block the size of a few decoder activations; report where it lived.
+_BLOCK_FATE = """
+import ctypes
 from dg3dlab.hardware import retain_freed_memory
-print(retain_freed_memory())
-F = torch.nn.functional
-x, w1, w2 = torch.randn(4096, 128), torch.randn(512, 128), torch.randn(128, 512)
-def mlp():   # a decoder chunk's MLP: 8 MB activations, allocated and freed each pass
-    return F.linear(F.gelu(F.linear(x, w1)), w2)
-for _ in range(3):
-    mlp()
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
-    mlp()
-print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks",
+                "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+libc = ctypes.CDLL(None)
+libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+libc.mallinfo2.restype = MallInfo2
+applied = retain_freed_memory()
+size = 16 << 20
+block = libc.malloc(size)
+ctypes.memset(block, 1, size)                      # touch it: the pages exist now
+mapped = libc.mallinfo2().hblkhd >= size           # a block of its own, mmap'ed
+libc.free(block)
+kept = libc.mallinfo2().fordblks >= size           # still the heap's, free for the next one
+print(applied, mapped, kept)
 """
 
 
@@ -81,14 +88,14 @@ def _fresh(code: str, **env: str) -> list[str]:
     return done.stdout.split()
 
 
-@pytest.mark.skipif(not _GLIBC, reason="mallopt is glibc's")
-def test_retained_memory_spares_the_page_faults_of_each_chunk():
-    applied, kept = _fresh(_MLP_FAULTS)
-    untouched, default = _fresh(_MLP_FAULTS, DG3DLAB_MALLOC="default")
-    assert (applied, untouched) == ("True", "False")
-    # glibc's defaults hand the 8 MB blocks back and fault them in again on every pass
-    # (measured: 16 288 minor faults against 2 048 for these 20 passes)
-    assert int(default) > 4 * int(kept), (default, kept)
+@pytest.mark.skipif(not (_GLIBC and hasattr(ctypes.CDLL(None), "mallinfo2")),
+                    reason="mallopt is glibc's, mallinfo2 glibc >= 2.33's")
+def test_a_freed_large_block_stays_with_the_process_for_reuse():
+    # glibc's defaults: a 16 MiB block is mmap'ed on its own and handed back to the kernel when
+    # freed, so the next one is zero-filled afresh by page faults
+    assert _fresh(_BLOCK_FATE, DG3DLAB_MALLOC="default") == ["False", "True", "False"]
+    # retained: it comes from the heap and stays there, free, after the free
+    assert _fresh(_BLOCK_FATE) == ["True", "False", "True"]
 
 
 @pytest.mark.skipif(not _GLIBC, reason="mallopt is glibc's")
