@@ -251,9 +251,18 @@ def plot_bench(result: dict, path) -> None:
 
     from ._atomic import atomic_path
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [1.4, 1]})
+    import textwrap
+
     rows = result["rows"]
-    a.barh([r["name"] for r in rows], [r["speedup"] for r in rows], color="tab:green")
+    fig, (a, b) = plt.subplots(1, 2, figsize=(13, 1.6 + 0.3 * len(rows)),
+                               gridspec_kw={"width_ratios": [1.4, 1]})
+    # a name measured against several baselines says which (bars of one label would overlap);
+    # long labels wrapped onto two lines; slower than the baseline (emulated bf16) in red
+    names = [r["name"] for r in rows]
+    labels = [textwrap.fill(r["name"] if names.count(r["name"]) == 1 else
+                            f"{r['name']} vs {r['baseline']}", 48) for r in rows]
+    a.barh(labels, [r["speedup"] for r in rows],
+           color=["tab:green" if r["speedup"] >= 1 else "tab:red" for r in rows])
     a.axvline(1, color="k", lw=0.8)
     a.set_xscale("log"); a.set_xlabel("speed-up over the baseline measured in the same run")
     a.tick_params(axis="y", labelsize=7)
@@ -262,7 +271,7 @@ def plot_bench(result: dict, path) -> None:
     b.set_xlabel("M tokens / N points"); b.set_ylabel("VAE forward seconds"); b.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
     plt.close(fig)
 
 
