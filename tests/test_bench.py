@@ -95,3 +95,29 @@ def test_allocator_baseline_really_runs_with_glibc_defaults():
     kept = time_in_fresh_process("band", 8, 1, default_malloc=False)
     assert (baseline["memory_retained"], kept["memory_retained"]) == (False, True)
     assert baseline["seconds"] > 0 and kept["seconds"] > 0
+
+
+def test_plot_gives_each_bar_its_own_label(tmp_path, monkeypatch):
+    """One name timed against two baselines gets two labelled bars, not two bars on one label."""
+    import matplotlib.axes
+
+    from dg3dlab.bench import plot_bench
+
+    rows = [BenchRow("nn 2048 into 20480", 0.004, "torch.cdist", 0.4, 2048).as_dict(),
+            BenchRow("nn 2048 into 20480", 0.004, "cKDTree", 0.01, 2048).as_dict(),
+            BenchRow("VAE step, bf16", 10.0, "fp32", 1.0, 1).as_dict()]
+    result = {"rows": rows, "scaling": {"tokens_M": {"values": [64, 128], "seconds": [0.01, 0.02],
+                                                     "loglog_slope": 1.0}}}
+    drawn = {}
+    barh = matplotlib.axes.Axes.barh
+
+    def spy(self, labels, widths, **kw):
+        drawn.update(labels=list(labels), colors=list(kw["color"]))
+        return barh(self, labels, widths, **kw)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "barh", spy)
+    plot_bench(result, tmp_path / "bench.png")
+    assert (tmp_path / "bench.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(set(drawn["labels"])) == 3
+    assert "torch.cdist" in drawn["labels"][0] and "cKDTree" in drawn["labels"][1]
+    assert drawn["colors"] == ["tab:green", "tab:green", "tab:red"]   # slower than its baseline
