@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import textwrap
 import time
 from dataclasses import asdict, dataclass
 from typing import Callable
@@ -250,8 +251,6 @@ def plot_bench(result: dict, path) -> None:
     import matplotlib.pyplot as plt
 
     from ._atomic import atomic_path
-
-    import textwrap
 
     rows = result["rows"]
     fig, (a, b) = plt.subplots(1, 2, figsize=(13, 1.6 + 0.3 * len(rows)),

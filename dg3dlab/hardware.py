@@ -122,9 +122,10 @@ def retain_freed_memory() -> bool:
     defaults blocks that large go back to the kernel (``mmap`` above a threshold, heap
     trimming above another), and the next chunk's fresh pages are zero-filled again by page
     faults (``tests/test_hardware.py``: a freed 16 MiB block goes back to the kernel under the
-    defaults and stays in the heap when retained). How much time that costs depends on the pattern of sizes — glibc raises its threshold after each
-    large free — so ``dg3dlab bench`` times each side in fresh processes (the "… freed memory
-    kept (fresh process)" rows): see the README's performance section for the figures.
+    defaults and stays in the heap when retained). What that costs in time depends on the
+    pattern of sizes — glibc raises its threshold after each large free — so ``dg3dlab
+    bench`` times each side in fresh processes (the "… freed memory kept (fresh process)"
+    rows; the README's performance section has the figures).
     The cost: up to 256 MiB freed memory stays with the process. Process-wide and lasting (it
     cannot be undone cleanly, and nothing needs it undone); ``DG3DLAB_MALLOC=default`` — or
     setting glibc's own ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` — leaves malloc
