@@ -8,7 +8,7 @@ is decoded on the dense grid (64³ by default) and with ``evaluate_grid_narrow_b
 seeded by its own half-resolution grid, with a band of ``--fine-band-cells`` fine spacings). Prints the signs that
 differ, the largest difference at the corners of crossing cells (what marching cubes reads), the
 fraction of grid points queried and the two timings. ``--hierarchy-from R`` moves the resolution
-from which a grid is seeded by its half-resolution narrow band (the library's ``HIERARCHY_FROM``).
+from which a grid is seeded by its half-resolution narrow band (``evaluate_grid_narrow_band``'s ``hierarchy_from``, default ``HIERARCHY_FROM``).
 """
 
 import argparse
@@ -16,12 +16,11 @@ import time
 
 import numpy as np
 
-import dg3dlab.geometry.grid as grid
 from dg3dlab.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
 from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, HIERARCHY_FROM,
-                                   _crossing_corners, evaluate_grid)
+                                   _crossing_corners, evaluate_grid, evaluate_grid_narrow_band)
 from dg3dlab.train import build_vae_from_checkpoint
 
 
@@ -34,7 +33,6 @@ def main() -> None:
     ap.add_argument("--fine-band-cells", type=float, default=DEFAULT_FINE_BAND_CELLS)
     ap.add_argument("--hierarchy-from", type=int, default=HIERARCHY_FROM)
     args = ap.parse_args()
-    grid.HIERARCHY_FROM = args.hierarchy_from   # read by evaluate_grid_narrow_band at each call
     vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())
     dataset = PairDataset(args.data, "heldout")
     signs, worst, fractions, t_dense, t_band = 0, 0.0, [], 0.0, 0.0
@@ -46,8 +44,9 @@ def main() -> None:
             t0 = time.perf_counter()
             dense = evaluate_grid(fn, args.resolution)
             t1 = time.perf_counter()
-            sparse, fraction = grid.evaluate_grid_narrow_band(fn, args.resolution, band=args.band,
-                                                         fine_band_cells=args.fine_band_cells)
+            sparse, fraction = evaluate_grid_narrow_band(fn, args.resolution, band=args.band,
+                                                         fine_band_cells=args.fine_band_cells,
+                                                         hierarchy_from=args.hierarchy_from)
             t2 = time.perf_counter()
             t_dense, t_band = t_dense + t1 - t0, t_band + t2 - t1
             signs += int(((dense < 0) != (sparse < 0)).sum())

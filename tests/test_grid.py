@@ -110,7 +110,7 @@ def test_upsample_trilinear_is_exact_on_affine_fields_and_equals_scipy(coarse, f
     np.testing.assert_allclose(got.ravel(), want, atol=1e-5)
 
 
-def test_high_resolutions_are_seeded_by_the_half_resolution_narrow_band(monkeypatch):
+def test_high_resolutions_are_seeded_by_the_half_resolution_narrow_band():
     """At 128³ the grid is seeded by the 64³ narrow band (values exact near the surface), so a
     band of one fine spacing suffices: the same signs as the one-level method (dense 43³ coarse
     grid, band 0.03) for far fewer queries."""
@@ -119,7 +119,6 @@ def test_high_resolutions_are_seeded_by_the_half_resolution_narrow_band(monkeypa
     sdf = _sphere_and_plate([])
     dense = grid.evaluate_grid(sdf, 128)
     two_level, f_two = grid.evaluate_grid_narrow_band(sdf, 128)
-    monkeypatch.setattr(grid, "HIERARCHY_FROM", 10 ** 6)
-    one_level, f_one = grid.evaluate_grid_narrow_band(sdf, 128)
+    one_level, f_one = grid.evaluate_grid_narrow_band(sdf, 128, hierarchy_from=10 ** 6)
     assert np.array_equal(two_level > 0, dense > 0) and np.array_equal(one_level > 0, dense > 0)
     assert f_two < 0.5 * f_one

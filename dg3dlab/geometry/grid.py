@@ -89,16 +89,16 @@ def upsample_trilinear(coarse: np.ndarray, resolution: int) -> np.ndarray:
 def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution: int,
                               bound: float = DEFAULT_BOUND, band: float = DEFAULT_NARROW_BAND,
                               stride: int = 3, level: float = 0.0,
-                              fine_band_cells: float = DEFAULT_FINE_BAND_CELLS
-                              ) -> tuple[np.ndarray, float]:
+                              fine_band_cells: float = DEFAULT_FINE_BAND_CELLS,
+                              hierarchy_from: int = HIERARCHY_FROM) -> tuple[np.ndarray, float]:
     """Like :func:`evaluate_grid`, but exact only near the surface; returns (values, fraction
     of the grid's size evaluated exactly, every coarser pass included).
 
     1. A coarse grid seeds the fine one: the other fine points take its trilinear
        interpolation — far from the surface only the sign matters to marching cubes. Up to
-       ``HIERARCHY_FROM - 1`` the coarse grid has one point every ``stride`` fine spacings and
+       ``hierarchy_from - 1`` the coarse grid has one point every ``stride`` fine spacings and
        is evaluated densely (its points *are* fine grid points when ``stride`` divides R − 1,
-       e.g. R = 64, stride 3). From ``HIERARCHY_FROM`` on it is this same narrow-band grid at
+       e.g. R = 64, stride 3). From ``hierarchy_from`` on it is this same narrow-band grid at
        half the resolution (128³ ← 64³ ← 22³ dense), so its values near the surface are
        already exact and the interpolation there is close.
     2. Exact wherever the interpolation is within a seed band of ``level``: ``band`` (unit-box
@@ -121,11 +121,11 @@ def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution
     """
     r = resolution
     axis = np.linspace(-bound, bound, r, dtype=np.float32)
-    hierarchical = r >= HIERARCHY_FROM
+    hierarchical = r >= hierarchy_from
     if hierarchical:
         rc = (r + 1) // 2
         coarse_values, coarse_fraction = evaluate_grid_narrow_band(
-            fn, rc, bound, band, stride, level, fine_band_cells)
+            fn, rc, bound, band, stride, level, fine_band_cells, hierarchy_from)
         n_exact = coarse_fraction * rc ** 3
         nested = False
         seed_band = fine_band_cells * 2 * bound / (r - 1)
