@@ -25,10 +25,10 @@ from __future__ import annotations
 import argparse
 import json
 import time
-
-import torch
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+
+import torch
 
 from dg3dlab._atomic import atomic_write_text
 from dg3dlab._provenance import git_commit, machine
@@ -59,13 +59,13 @@ LEVERS: dict[str, Lever] = {
     # not a lever: the same recipe from another seed (initialisation and every draw), to show
     # how far two rows can differ by chance
     "baseline-seed1": Lever("the classroom recipe, seed 1 (default: 0)", {"seed": 1}),
-    # capacity at the same wall time: a 512-token step took ~1.6× a 256-token one here, so it
-    # gets 950 of the 1 500 steps (each local-decoder query still reads its 16 nearest tokens,
-    # which now cover half the surface each)
-    "tokens-512": Lever("512 tokens (default: 256), 950 steps for the same wall time",
+    # capacity at about the same wall time: 950 of the 1 500 steps, from a first timing;
+    # ``--step-cost`` then measured 1.80× the recipe's step for 512 tokens and 1.47× for width
+    # 192 (results/vae-levers/step_cost.json): 833 and 1 020 steps would be the same wall time.
+    # Each local-decoder query still reads its 16 nearest tokens, over half the surface each.
+    "tokens-512": Lever("512 tokens (default: 256), 950 steps: about the same wall time",
                         model={"n_tokens": 512}, steps_share=950 / 1500),
-    # the same for width: a 192-wide step (2.2× the parameters) also took ~1.6× a 128-wide one
-    "width-192": Lever("width 192 (default: 128), 950 steps for the same wall time",
+    "width-192": Lever("width 192 (default: 128), 950 steps: about the same wall time",
                        model={"width": 192}, steps_share=950 / 1500),
 }
 
