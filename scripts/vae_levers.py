@@ -23,6 +23,7 @@ interrupted run keeps what it finished and a re-run skips it) and a Markdown tab
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -67,6 +68,9 @@ LEVERS: dict[str, Lever] = {
                         model={"n_tokens": 512}, steps_share=950 / 1500),
     "width-192": Lever("width 192 (default: 128), 950 steps: about the same wall time",
                        model={"width": 192}, steps_share=950 / 1500),
+    # the same, its steps scaled by the measured step cost: exactly the recipe's wall time
+    "width-192-equal": Lever("width 192 (default: 128), steps / 1.47 (its measured step cost): "
+                             "the same wall time", model={"width": 192}, steps_share=1 / 1.47),
 }
 
 
@@ -150,6 +154,27 @@ def key(row: dict) -> tuple:
     return row["lever"], row.get("budget_steps", row["steps"]), row["eval"]["n_shapes"]
 
 
+def read_rows(json_path: Path) -> dict:
+    return json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
+
+
+def store_row(json_path: Path, row: dict) -> list[dict]:
+    """Add ``row`` to ``levers.json`` (replacing the same measurement) and rewrite ``levers.md``.
+
+    Read, merged and written under a lock: two levers trained side by side (one core each) both
+    keep their row. Returns all rows.
+    """
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(json_path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = read_rows(json_path)
+        done["rows"] = [r for r in done["rows"] if key(r) != key(row)] + [row]
+        done["command"] = "python scripts/vae_levers.py --steps N --shapes S [--only ...]"
+        atomic_write_text(json_path, json.dumps(done, indent=1))
+        atomic_write_text(json_path.with_name("levers.md"), markdown(done["rows"]))
+    return done["rows"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", default="runs/pairs-classroom-s0")
@@ -184,8 +209,7 @@ def main() -> None:
              "checkpoint": args.vae, "commit": commit, "machine": machine(), "rows": rows}, indent=1))
         return
     json_path = results / "levers.json"
-    done = json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
-    have = {key(r) for r in done["rows"]}
+    have = {key(r) for r in read_rows(json_path)["rows"]}
     commit = git_commit()   # read now: a run takes minutes and HEAD may move meanwhile
     for name in args.only or list(LEVERS):
         if (name, args.steps, args.shapes) in have:
@@ -193,11 +217,7 @@ def main() -> None:
             continue
         row = run_lever(name, LEVERS[name], args.steps, args.shapes, args.data, Path(args.out))
         row.update(commit=commit, machine=machine())
-        done["rows"] = [r for r in done["rows"] if key(r) != key(row)] + [row]
-        done["command"] = "python scripts/vae_levers.py --steps N --shapes S [--only ...]"
-        atomic_write_text(json_path, json.dumps(done, indent=1))
-        atomic_write_text(results / "levers.md", markdown(done["rows"]))
-        print(markdown(done["rows"]), flush=True)
+        print(markdown(store_row(json_path, row)), flush=True)
 
 
 if __name__ == "__main__":
