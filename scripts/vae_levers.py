@@ -71,6 +71,13 @@ LEVERS: dict[str, Lever] = {
     # the same, its steps scaled by the measured step cost: exactly the recipe's wall time
     "width-192-equal": Lever("width 192 (default: 128), steps / 1.47 (its measured step cost): "
                              "the same wall time", model={"width": 192}, steps_share=1 / 1.47),
+    # Among 4 096 random surface points the median nearest-neighbour gap is 0.008–0.016 (10
+    # training shapes; 8 192: 0.006–0.011): a 2–5 % detail is only a few gaps wide.
+    # Twice the points cost 1.46× a step (a first timing, alternating, one thread each).
+    "points-8192": Lever("8 192 encoder points in training and use (default: 4 096), steps / 1.46: "
+                         "the same wall time", model={"n_points": 8192}, steps_share=1 / 1.46),
+    # twice the channels per token (free in compute: the bottleneck's two linear maps)
+    "latent-32": Lever("32 latent channels per token (default: 16)", model={"latent_channels": 32}),
 }
 
 

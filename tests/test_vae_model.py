@@ -84,6 +84,20 @@ def test_blocks_shapes_and_query_equivariance():
     torch.testing.assert_close(cross(x, ctx[:, torch.randperm(13)]), cross(x, ctx), atol=1e-5, rtol=0)
 
 
+def test_local_encoder_token_reads_only_its_nearest_points(batch):
+    model = build_vae("smoke", encoder_neighbours=16).eval()
+    points, normals = batch[0][:1], batch[1][:1]
+    with torch.no_grad():
+        enc = model.encode(points, normals, sample=False, query_seed=0)
+        d = torch.cdist(enc.query_points[0, :1], points[0])[0]               # (N,)
+        far = d > d.sort().values[15]                                        # all but its 16 nearest
+        moved = points.clone()   # the rest of the surface pushed twice as far from X0[0]: still not nearest
+        moved[0, far] = 2 * points[0, far] - enc.query_points[0, :1]
+        moved_enc = model.encode(moved, normals, query_points=enc.query_points, sample=False)
+    torch.testing.assert_close(moved_enc.mean[0, 0], enc.mean[0, 0])
+    assert not torch.allclose(moved_enc.mean[0, 1:], enc.mean[0, 1:])
+
+
 # --- KL ----------------------------------------------------------------------------------
 
 def _encoded(mean, logvar) -> Encoded:
