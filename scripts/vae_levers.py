@@ -10,8 +10,8 @@ evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03, 100 k
 predict a 2-hour model's figures: every row is still worse than a long run.
 
 ``--step-cost`` times a training step of each lever that changes the model against the recipe's
-(alternating, random batches; ``results/vae-levers/step_cost.json``): what a lever's share of the
-step budget, for the same wall time, rests on.
+(alternating, random batches; every run is added to ``results/vae-levers/step_cost.json``): what
+a lever's share of the step budget, for the same wall time, rests on.
 
 ``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
 surface points given to the encoder, more tokens (FPS query points) than it was trained with.
@@ -131,7 +131,10 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
 
     retain_freed_memory()                # as training does
     torch.set_flush_denormal(True)
-    models = {"baseline": {}, **{n: lv.model for n, lv in LEVERS.items() if lv.model}}
+    models: dict[str, dict] = {"baseline": {}}
+    for name, lever in LEVERS.items():   # each model once (width-192-equal is width-192's model)
+        if lever.model and lever.model not in models.values():
+            models[name] = lever.model
     fns = {n: _vae_step_fn(bf16=False, **over)[0] for n, over in models.items()}
     times: dict[str, list[float]] = {n: [] for n in fns}
     for _ in range(rounds):
@@ -145,11 +148,12 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| lever | what changes | train min | near-surface sign acc. (fine) | IoU | CD-L1 | F@0.01 | headroom |",
-             "|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    lines = ["| lever | what changes | budget (steps taken) | train min | near-surface sign acc. (fine) | IoU | CD-L1 | F@0.01 | headroom |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: r.get("budget_steps", r["steps"])):
         e, fin = r["eval"], r["final_heldout_batch"]
-        lines.append(f"| {r['lever']} | {LEVERS[r['lever']].what if r['lever'] in LEVERS else '?'} | {r['train_seconds'] / 60:.1f} "
+        lines.append(f"| {r['lever']} | {LEVERS[r['lever']].what if r['lever'] in LEVERS else '?'} "
+                     f"| {r.get('budget_steps', r['steps'])} ({r['steps']}) | {r['train_seconds'] / 60:.1f} "
                      f"| {fin.get('fine_sign_acc_near', float('nan')):.3f} | {e['vae_fine']['iou']:.3f} "
                      f"| {e['vae_fine']['chamfer_l1']:.4f} | {e['vae_fine']['fscore']:.3f} "
                      f"| {e['headroom']:.2f} |")
@@ -203,10 +207,13 @@ def main() -> None:
         costs = step_costs()
         for name, sec in costs.items():
             print(f"{name}: {sec:.3f} s a step, {sec / costs['baseline']:.2f}× the recipe's")
-        atomic_write_text(results / "step_cost.json", json.dumps(
-            {"command": "python scripts/vae_levers.py --step-cost", "commit": git_commit(),
-             "machine": machine(), "seconds_per_step": costs,
-             "relative": {n: s / costs["baseline"] for n, s in costs.items()}}, indent=1))
+        # every run is kept: on this VM a step's cost drifts by ±10 % within minutes
+        cost_path = results / "step_cost.json"
+        stored = json.loads(cost_path.read_text()) if cost_path.exists() else {"runs": []}
+        stored = {"command": "python scripts/vae_levers.py --step-cost", "runs": stored["runs"] + [
+            {"commit": git_commit(), "machine": machine(), "seconds_per_step": costs,
+             "relative": {n: s / costs["baseline"] for n, s in costs.items()}}]}
+        atomic_write_text(cost_path, json.dumps(stored, indent=1))
         return
     if args.test_time:
         commit = git_commit()
