@@ -65,9 +65,20 @@ def is_main_process() -> bool:
 
 
 def teardown() -> None:
+    """Leave the process group. Ranks first wait for each other (at most 60 s), so none tears
+    its gloo connections down while a peer still uses them — our guess at why a rank once
+    aborted in CI (SIGABRT, "terminate called without an active exception"; not reproduced
+    in 3 reruns)."""
+    from datetime import timedelta
+
     import torch.distributed as dist
 
     if dist.is_available() and dist.is_initialized():
+        if dist.get_world_size() > 1 and dist.get_backend() == "gloo":
+            try:
+                dist.monitored_barrier(timeout=timedelta(seconds=60))
+            except RuntimeError:   # a peer already gone: nothing left to wait for
+                pass
         dist.destroy_process_group()
 
 
