@@ -68,7 +68,8 @@ LEVERS: dict[str, Lever] = {
                         model={"n_tokens": 512}, steps_share=950 / 1500),
     "width-192": Lever("width 192 (default: 128), 950 steps: about the same wall time",
                        model={"width": 192}, steps_share=950 / 1500),
-    # the same, its steps scaled by the measured step cost: exactly the recipe's wall time
+    # the same, its steps scaled by the first --step-cost run's 1.47×: the recipe's wall time
+    # (to within the VM's ±10 % drift of a step's cost)
     "width-192-equal": Lever("width 192 (default: 128), steps / 1.47 (its measured step cost): "
                              "the same wall time", model={"width": 192}, steps_share=1 / 1.47),
     # Among 4 096 random surface points the median nearest-neighbour gap is 0.008–0.016 (10
@@ -165,8 +166,13 @@ def key(row: dict) -> tuple:
     return row["lever"], row.get("budget_steps", row["steps"]), row["eval"]["n_shapes"]
 
 
+def read_json(path: Path, empty: dict) -> dict:
+    """The stored results at ``path``, or ``empty`` when none are stored yet."""
+    return json.loads(path.read_text()) if path.exists() else empty
+
+
 def read_rows(json_path: Path) -> dict:
-    return json.loads(json_path.read_text()) if json_path.exists() else {"rows": []}
+    return read_json(json_path, {"rows": []})
 
 
 def store_row(json_path: Path, row: dict) -> list[dict]:
@@ -209,7 +215,7 @@ def main() -> None:
             print(f"{name}: {sec:.3f} s a step, {sec / costs['baseline']:.2f}× the recipe's")
         # every run is kept: on this VM a step's cost drifts by ±10 % within minutes
         cost_path = results / "step_cost.json"
-        stored = json.loads(cost_path.read_text()) if cost_path.exists() else {"runs": []}
+        stored = read_json(cost_path, {"runs": []})
         stored = {"command": "python scripts/vae_levers.py --step-cost", "runs": stored["runs"] + [
             {"commit": git_commit(), "machine": machine(), "seconds_per_step": costs,
              "relative": {n: s / costs["baseline"] for n, s in costs.items()}}]}
