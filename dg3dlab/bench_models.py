@@ -39,8 +39,9 @@ def count_flops(fn) -> int:
     return int(counter.get_total_flops())
 
 
-def _vae_step_fn(bf16: bool, **model_overrides):
-    """A classroom VAE training step on a random batch (``model_overrides``: VAEConfig fields)."""
+def _vae_step_fn(bf16: bool, train_overrides: dict | None = None, **model_overrides):
+    """A classroom VAE training step on a random batch (``model_overrides``: VAEConfig fields;
+    ``train_overrides``: VAETrainConfig fields, e.g. ``batch_size`` or ``n_sdf_queries``)."""
     from dataclasses import replace
 
     from .models.vae import VAE_PRESETS, VecSetVAE
@@ -48,7 +49,7 @@ def _vae_step_fn(bf16: bool, **model_overrides):
 
     torch.manual_seed(0)
     cfg = replace(VAE_PRESETS["classroom"], **model_overrides)
-    tc = VAE_TRAIN_PRESETS["classroom"]
+    tc = replace(VAE_TRAIN_PRESETS["classroom"], **(train_overrides or {}))
     model = VecSetVAE(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     g = torch.Generator().manual_seed(0)

@@ -79,6 +79,15 @@ LEVERS: dict[str, Lever] = {
                          "the same wall time", model={"n_points": 8192}, steps_share=1 / 1.46),
     # twice the channels per token (free in compute: the bottleneck's two linear maps)
     "latent-32": Lever("32 latent channels per token (default: 16)", model={"latent_channels": 32}),
+    # Smaller steps, more of them: the recipe is step-limited (1 500 → 3 000 steps bought
+    # +0.036 IoU), so a cheaper, noisier gradient may buy more per minute. Step costs: batch 4
+    # 0.39× the recipe's (the third --step-cost run) and 0.46× (a second alternation), so
+    # 0.43×; 1 024 queries 0.69× (the third --step-cost run).
+    "batch-4": Lever("4 shapes a batch (default: 8), steps / 0.43 (its measured step cost): "
+                     "the same wall time", {"batch_size": 4}, steps_share=1 / 0.43),
+    "queries-1024": Lever("1 024 SDF queries a shape (default: 2 048), steps / 0.69 (its measured "
+                          "step cost): the same wall time", {"n_sdf_queries": 1024},
+                          steps_share=1 / 0.69),
 }
 
 
@@ -122,9 +131,13 @@ def test_time_levers(checkpoint: str, shapes: int, data: str) -> list[dict]:
     return rows
 
 
+# VAETrainConfig fields that change what a step computes (the rest only change its numbers)
+COST_FIELDS = ("batch_size", "n_sdf_queries")
+
+
 def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
-    """Seconds per training step (median) of each lever that changes the model, and of the
-    recipe, timed alternately in this process on random batches: what ``steps_share`` rests on."""
+    """Seconds per training step (median) of each lever that changes the model or the batch's
+    size, and of the recipe, timed alternately in this process on random batches: what ``steps_share`` rests on."""
     from statistics import median
 
     from dg3dlab.bench_models import _vae_step_fn
@@ -132,11 +145,14 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
 
     retain_freed_memory()                # as training does
     torch.set_flush_denormal(True)
-    models: dict[str, dict] = {"baseline": {}}
-    for name, lever in LEVERS.items():   # each model once (width-192-equal is width-192's model)
-        if lever.model and lever.model not in models.values():
-            models[name] = lever.model
-    fns = {n: _vae_step_fn(bf16=False, **over)[0] for n, over in models.items()}
+    # each costed setting once (width-192-equal is width-192's model)
+    settings: dict[str, tuple[dict, dict]] = {"baseline": ({}, {})}
+    for name, lever in LEVERS.items():
+        train = {k: v for k, v in lever.train.items() if k in COST_FIELDS}
+        if (lever.model or train) and (lever.model, train) not in settings.values():
+            settings[name] = (lever.model, train)
+    fns = {n: _vae_step_fn(bf16=False, train_overrides=train, **model)[0]
+           for n, (model, train) in settings.items()}
     times: dict[str, list[float]] = {n: [] for n in fns}
     for _ in range(rounds):
         for name, step in fns.items():
