@@ -88,6 +88,13 @@ LEVERS: dict[str, Lever] = {
     "queries-1024": Lever("1 024 SDF queries a shape (default: 2 048), steps / 0.69 (its measured "
                           "step cost): the same wall time", {"n_sdf_queries": 1024},
                           steps_share=1 / 0.69),
+    # Batch 4 won (IoU 0.834 vs 0.807): how far does it go? Costs from the fourth --step-cost
+    # run (which also timed batch 4 at 0.51×: its share above was ~5–15 % generous).
+    "batch-2": Lever("2 shapes a batch (default: 8), steps / 0.29 (its measured step cost): "
+                     "the same wall time", {"batch_size": 2}, steps_share=1 / 0.29),
+    "batch-4-queries-1024": Lever("4 shapes a batch and 1 024 SDF queries a shape, steps / 0.38 "
+                                  "(its measured step cost): the same wall time",
+                                  {"batch_size": 4, "n_sdf_queries": 1024}, steps_share=1 / 0.38),
 }
 
 
