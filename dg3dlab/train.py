@@ -492,9 +492,10 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
                    "train_sdf_l1", progress, stop_after, desc="train-vae")
 
 
-def vae_presets(name: str, steps: int | None = None, lr: float | None = None
-                ) -> tuple[VAEConfig, VAETrainConfig]:
-    """The (model, training) configs of a preset, optionally with another step count / peak lr."""
+def vae_presets(name: str, steps: int | None = None, lr: float | None = None,
+                batch_size: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:
+    """The (model, training) configs of a preset, optionally with another step count / peak lr /
+    batch size (shapes a step, over all processes)."""
     if name not in VAE_PRESETS or name not in VAE_TRAIN_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(VAE_TRAIN_PRESETS)}")
     tc = VAE_TRAIN_PRESETS[name]
@@ -502,4 +503,6 @@ def vae_presets(name: str, steps: int | None = None, lr: float | None = None
         tc = replace(tc, steps=steps)
     if lr is not None:
         tc = replace(tc, lr=lr)
+    if batch_size is not None:
+        tc = replace(tc, batch_size=batch_size)
     return VAE_PRESETS[name], tc

@@ -117,6 +117,20 @@ def test_train_vae_refuses_a_non_positive_learning_rate(capsys):
         assert "must be a positive number" in capsys.readouterr().err
 
 
+def test_train_vae_batch_size_overrides_the_preset(smoke_pairs, tmp_path):
+    """--batch-size N trains on N shapes a step: recorded in the checkpoint's training config
+    and in the manifest (the smoke preset's own is 4)."""
+    from dg3dlab.checkpoint import load_checkpoint
+
+    out = tmp_path / "vae.pt"
+    code = main(["train-vae", "--preset", "smoke", "--steps", "2", "--batch-size", "2",
+                 "--data", str(smoke_pairs), "--out", str(out), "--quiet"])
+    assert code == 0
+    assert load_checkpoint(out, "vae")["train_config"]["batch_size"] == 2
+    manifest = json.loads(out.with_name("vae.manifest.json").read_text())
+    assert manifest["batch_size"] == 2 and "--batch-size 2" in manifest["command"]
+
+
 @pytest.mark.parametrize("start", ["missing", "garbage", "a refiner"])
 def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     """--init that is absent, not a checkpoint, or a checkpoint of another kind: exit 2 with one
