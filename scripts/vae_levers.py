@@ -3,15 +3,15 @@
     python scripts/vae_levers.py [--steps 1500] [--shapes 30] [--only NAME ...]   # ~25 min a lever
 
 Each lever is the classroom recipe (``dg3dlab train-vae --preset classroom``) with one setting
-changed, trained from scratch for the same number of steps (a lever that makes each step costlier —
-more tokens, a wider model — gets fewer: the same wall time) on the same 714 training pairs, then
-evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03, 100 k metric points —
-``dg3dlab eval-vae --max-shapes N --narrow-band 0.03``). A short budget ranks levers, it does not
-predict a 2-hour model's figures: every row is still worse than a long run.
+changed, trained from scratch on the same 714 training pairs for the same wall time: a lever that
+makes each step costlier (more tokens, a wider model) gets fewer steps, a cheaper one (a smaller
+batch) more. Then it is evaluated on the first ``--shapes`` held-out pairs (64³ narrow band 0.03,
+100 k metric points — ``dg3dlab eval-vae --max-shapes N --narrow-band 0.03``). A short budget
+ranks levers, it does not predict a 2-hour model's figures: every row is still worse than a long run.
 
-``--step-cost`` times a training step of each lever that changes the model against the recipe's
-(alternating, random batches; every run is added to ``results/vae-levers/step_cost.json``): what
-a lever's share of the step budget, for the same wall time, rests on.
+``--step-cost`` times a training step of each lever that changes the model or the batch's size
+against the recipe's (alternating, random batches; every run is added to
+``results/vae-levers/step_cost.json``): what a lever's share of the step budget rests on.
 
 ``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
 surface points given to the encoder, more tokens (FPS query points) than it was trained with.
