@@ -81,8 +81,8 @@ LEVERS: dict[str, Lever] = {
     "latent-32": Lever("32 latent channels per token (default: 16)", model={"latent_channels": 32}),
     # Smaller steps, more of them: the recipe is step-limited (1 500 → 3 000 steps bought
     # +0.036 IoU), so a cheaper, noisier gradient may buy more per minute. Step costs: batch 4
-    # 0.39× the recipe's (the third --step-cost run) and 0.46× (a second alternation), so
-    # 0.43×; 1 024 queries 0.69× (the third --step-cost run).
+    # 0.39× the recipe's (the third --step-cost run) and 0.46× (an alternation in /tmp, not
+    # stored), so 0.43×; 1 024 queries 0.69× (the third --step-cost run).
     "batch-4": Lever("4 shapes a batch (default: 8), steps / 0.43 (its measured step cost): "
                      "the same wall time", {"batch_size": 4}, steps_share=1 / 0.43),
     "queries-1024": Lever("1 024 SDF queries a shape (default: 2 048), steps / 0.69 (its measured "
@@ -144,7 +144,8 @@ COST_FIELDS = ("batch_size", "n_sdf_queries")
 
 def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
     """Seconds per training step (median) of each lever that changes the model or the batch's
-    size, and of the recipe, timed alternately in this process on random batches: what ``steps_share`` rests on."""
+    size, and of the recipe, timed alternately in this process on random batches: what
+    ``steps_share`` rests on."""
     from statistics import median
 
     from dg3dlab.bench_models import _vae_step_fn
