@@ -6,6 +6,8 @@ notebooks and the CLI never touch tensors.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 import trimesh
@@ -50,12 +52,32 @@ def decode_mesh(model: VecSetVAE, z: torch.Tensor, resolution: int = 64,
     return sdf_to_mesh(model.sdf_function(z, anchors), resolution, narrow_band=narrow_band)
 
 
+def ensemble_sdf(model: VecSetVAE, points: np.ndarray, normals: np.ndarray, encodings: int = 1,
+                 seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+    """A numpy SDF (P, 3) → (P,): the mean field of ``encodings`` encodings of one surface.
+
+    Encoding k reads another random point subset and other FPS anchors (seed ``seed + k``), so
+    the mean averages out where the tokens happen to sit: a test-time ensemble, at ``encodings``
+    times the decoder's cost. ``encodings=1`` is the plain field of :func:`encode_surface`.
+    """
+    if encodings < 1:
+        raise ValueError(f"encodings must be ≥ 1, got {encodings}")
+    fields = []
+    for k in range(encodings):
+        enc = encode_surface(model, points, normals, seed=seed + k)
+        fields.append(model.sdf_function(enc.z, enc.query_points))
+    if encodings == 1:
+        return fields[0]
+    return lambda x: np.mean([field(x) for field in fields], axis=0)
+
+
 def reconstruct(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
-                resolution: int = 64, seed: int = 0, narrow_band: float | None = None
-                ) -> trimesh.Trimesh:
-    """Encode then decode one surface: the VAE's reconstruction as a mesh."""
-    enc = encode_surface(model, points, normals, seed=seed)
-    return decode_mesh(model, enc.z, resolution, enc.query_points, narrow_band)
+                resolution: int = 64, seed: int = 0, narrow_band: float | None = None,
+                encodings: int = 1) -> trimesh.Trimesh:
+    """Encode then decode one surface: the VAE's reconstruction as a mesh (``encodings`` > 1:
+    of the mean field of that many encodings, :func:`ensemble_sdf`)."""
+    return sdf_to_mesh(ensemble_sdf(model, points, normals, encodings, seed), resolution,
+                       narrow_band=narrow_band)
 
 
 def decode_token_subset(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,

@@ -285,7 +285,8 @@ def cmd_eval_vae(args) -> int:
     report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json),
                           narrow_band=args.narrow_band,
-                          keep_examples=args.preview_shapes if args.preview else 0)
+                          keep_examples=args.preview_shapes if args.preview else 0,
+                          encodings=args.encodings)
     print(json.dumps(report.as_json()) if args.json else report.table())
     if args.preview:
         from .viz.preview import save_vae_preview
@@ -299,7 +300,8 @@ def cmd_eval_vae(args) -> int:
         _update_manifest(ckpt, {"eval": {
             "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
                        f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else "")
-                       + (f" --narrow-band {args.narrow_band}" if args.narrow_band else ""),
+                       + (f" --narrow-band {args.narrow_band}" if args.narrow_band else "")
+                       + (f" --encodings {args.encodings}" if args.encodings > 1 else ""),
             "commit": git_commit(), **report.as_json()}})
     return 0
 
@@ -611,6 +613,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--narrow-band", type=_positive_float, default=None,
                    help="decode exactly only near the surface: within this band and along every crossing "
                         "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
+    s.add_argument("--encodings", type=_positive_int, default=1,
+                   help="mesh the mean field of this many encodings of each shape (other random points and "
+                        "FPS anchors each; a test-time ensemble at this many times the decoding cost)")
     s.add_argument("--preview", default=None, metavar="PNG", type=_png_path,
                    help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
     s.add_argument("--preview-shapes", type=_positive_int, default=6, help="shapes in --preview (one per family)")

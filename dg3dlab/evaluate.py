@@ -88,13 +88,15 @@ def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: s
 def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
                  n_points: int = DEFAULT_METRIC_POINTS, max_shapes: int | None = None,
                  progress: bool = True, narrow_band: float | None = None,
-                 keep_examples: int = 0) -> VAEEvalReport:
+                 keep_examples: int = 0, encodings: int = 1) -> VAEEvalReport:
     """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
 
     ``narrow_band`` (e.g. 0.03) decodes with exact queries near the surface only (several times
     faster; :func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`); None: dense.
     ``keep_examples``: keep the meshes of up to this many shapes, one per family (for
     :func:`dg3dlab.viz.preview.save_vae_preview`).
+    ``encodings`` > 1: each reconstruction meshes the mean field of that many encodings
+    (:func:`dg3dlab.autoencoding.ensemble_sdf`), at that many times the decoding cost.
     """
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
@@ -114,7 +116,7 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
                                ("vae_coarse", pair.coarse_points, pair.coarse_normals)):
             try:
                 recon[name] = reconstruct(model, pts, nrm, resolution, seed=pair.index,
-                                          narrow_band=narrow_band)
+                                          narrow_band=narrow_band, encodings=encodings)
             except EmptySurfaceError:
                 recon[name] = None
                 failures += 1

@@ -14,7 +14,8 @@ against the recipe's (alternating, random batches; every run is added to
 ``results/vae-levers/step_cost.json``): what a lever's share of the step budget rests on.
 
 ``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
-surface points given to the encoder, more tokens (FPS query points) than it was trained with.
+surface points given to the encoder, more tokens (FPS query points) than it was trained with, the
+mean field of several encodings (``eval-vae --encodings K``).
 
 Results go to ``results/vae-levers/levers.json`` (rewritten atomically after every lever, so an
 interrupted run keeps what it finished and a re-run skips it) and a Markdown table beside it.
@@ -115,27 +116,50 @@ def run_lever(name: str, lever: Lever, budget: int, shapes: int, data: str, out:
             "train_config": asdict(train_cfg), "model_config": asdict(model_cfg)}
 
 
-# name → VAEConfig overrides applied to a trained model at evaluation only
+# name → VAEConfig overrides applied to a trained model at evaluation only; "encodings" is
+# evaluate_vae's: mesh the mean field of that many encodings (dg3dlab.autoencoding.ensemble_sdf)
 TEST_TIME: dict[str, dict] = {
     "as trained (4 096 points, 256 tokens)": {},
     "8 192 encoder points": {"n_points": 8192},
     "16 384 encoder points": {"n_points": 16384},
     "8 192 points, 384 tokens": {"n_points": 8192, "n_tokens": 384},
+    "mean field of 4 encodings": {"encodings": 4},
+    "mean field of 8 encodings": {"encodings": 8},
 }
 
 
-def test_time_levers(checkpoint: str, shapes: int, data: str) -> list[dict]:
+def test_time_levers(checkpoint: str, shapes: int, data: str, names: list[str]) -> list[dict]:
     model, _ = build_vae_from_checkpoint(checkpoint)
     trained = model.config
     rows = []
-    for name, overrides in TEST_TIME.items():
+    for name in names:
+        overrides = dict(TEST_TIME[name])
+        encodings = overrides.pop("encodings", 1)
         model.config = replace(trained, **overrides)   # the encoder reads these at each call
-        report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03, progress=False)
-        rows.append({"setting": name, "overrides": overrides, "eval": report.as_json()})
+        t0 = time.perf_counter()
+        report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03, progress=False,
+                              encodings=encodings)
+        rows.append({"setting": name, "overrides": TEST_TIME[name], "eval": report.as_json(),
+                     "seconds": round(time.perf_counter() - t0, 1)})
         print(f"{name}: IoU {report.vae_fine['iou']:.4f}, CD-L1 {report.vae_fine['chamfer_l1']:.5f}, "
               f"F {report.vae_fine['fscore']:.4f}, headroom {report.headroom:.3f}", flush=True)
     model.config = trained
     return rows
+
+
+def store_test_time(path: Path, rows: list[dict], checkpoint: str, shapes: int) -> None:
+    """Add measured rows to ``test_time.json``, replacing the same (setting, checkpoint, shapes);
+    each row carries its own commit and machine (the file's first rows: the file's)."""
+    stored = read_json(path, {"rows": []})
+    legacy = {k: stored[k] for k in ("checkpoint", "commit", "machine", "note") if k in stored}
+    old = [{**legacy, **r} for r in stored["rows"]]
+    for r in rows:
+        r.update(checkpoint=checkpoint, commit=git_commit(), machine=machine())
+    same = {(r["setting"], r["checkpoint"], r["eval"]["n_shapes"]) for r in rows}
+    kept = [r for r in old if (r["setting"], r.get("checkpoint"), r["eval"]["n_shapes"]) not in same]
+    atomic_write_text(path, json.dumps(
+        {"command": "python scripts/vae_levers.py --test-time --shapes S [--settings ...]",
+         "rows": kept + rows}, indent=1))
 
 
 # VAETrainConfig fields that change what a step computes (the rest only change its numbers)
@@ -226,6 +250,8 @@ def main() -> None:
     parser.add_argument("--results", default="results/vae-levers")
     parser.add_argument("--test-time", action="store_true",
                         help="evaluate the shipped checkpoint with test-time settings instead")
+    parser.add_argument("--settings", nargs="+", choices=list(TEST_TIME),
+                        help="with --test-time: these settings only")
     parser.add_argument("--step-cost", action="store_true",
                         help="time a training step of each lever that changes the model instead")
     parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt",
@@ -246,11 +272,8 @@ def main() -> None:
         atomic_write_text(cost_path, json.dumps(stored, indent=1))
         return
     if args.test_time:
-        commit = git_commit()
-        rows = test_time_levers(args.vae, args.shapes, args.data)
-        atomic_write_text(results / "test_time.json", json.dumps(
-            {"command": f"python scripts/vae_levers.py --test-time --shapes {args.shapes}",
-             "checkpoint": args.vae, "commit": commit, "machine": machine(), "rows": rows}, indent=1))
+        rows = test_time_levers(args.vae, args.shapes, args.data, args.settings or list(TEST_TIME))
+        store_test_time(results / "test_time.json", rows, args.vae, args.shapes)
         return
     json_path = results / "levers.json"
     have = {key(r) for r in read_rows(json_path)["rows"]}

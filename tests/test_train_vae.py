@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.autoencoding import decode_token_subset, encode_surface, reconstruct
+from dg3dlab.autoencoding import decode_token_subset, encode_surface, ensemble_sdf, reconstruct
 from dg3dlab.checkpoint import load_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
@@ -113,6 +113,23 @@ def test_reconstruct_and_token_subset(trained, pairs):
     _mesh, kept = decode_token_subset(model, pair.fine_points, pair.fine_normals,
                                       keep=lambda q: (q > 0).all(axis=1), resolution=24)
     assert len(kept) < MODEL.n_tokens and (kept > 0).all()
+
+
+def test_ensemble_sdf_is_the_mean_of_its_encodings_fields(trained, pairs):
+    model, _ = build_vae_from_checkpoint(trained.checkpoint)
+    pair = PairDataset(pairs)[0]
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (500, 3)).astype(np.float32)
+    fields = []
+    for seed in (3, 4, 5):   # encoding k of an ensemble seeded 3 uses seed 3 + k
+        enc = encode_surface(model, pair.fine_points, pair.fine_normals, seed=seed)
+        fields.append(model.sdf_function(enc.z, enc.query_points)(x))
+    assert not np.allclose(fields[0], fields[1])   # other points and anchors: another field
+    one = ensemble_sdf(model, pair.fine_points, pair.fine_normals, 1, seed=3)(x)
+    np.testing.assert_array_equal(one, fields[0])
+    three = ensemble_sdf(model, pair.fine_points, pair.fine_normals, 3, seed=3)(x)
+    np.testing.assert_allclose(three, (fields[0] + fields[1] + fields[2]) / 3, atol=1e-6)
+    with pytest.raises(ValueError, match="encodings"):
+        ensemble_sdf(model, pair.fine_points, pair.fine_normals, 0)
 
 
 def test_training_leaves_denormals_alone_afterwards(trained, pairs, tmp_path):
