@@ -96,6 +96,12 @@ LEVERS: dict[str, Lever] = {
     "batch-4-queries-1024": Lever("4 shapes a batch and 1 024 SDF queries a shape, steps / 0.38 "
                                   "(its measured step cost): the same wall time",
                                   {"batch_size": 4, "n_sdf_queries": 1024}, steps_share=1 / 0.38),
+    # Session 18: the plain k-nearest decoder's field jumps where a query's 16 nearest tokens
+    # change (6e-4 on average at the shipped VAE's surfaces); the window makes it continuous.
+    # Its step cost: 0.95× batch 4's (one alternation, another job running), so batch 4's share.
+    "batch-4-window": Lever("4 shapes a batch and the windowed local decoder (a continuous field), "
+                            "steps / 0.43 as batch-4", {"batch_size": 4},
+                            model={"decoder_window": True}, steps_share=1 / 0.43),
 }
 
 

@@ -260,8 +260,10 @@ def test_local_decoder_reads_only_the_k_nearest_tokens():
     torch.testing.assert_close(a[0, 0], b[0, 0])
 
 
-def test_local_vae_needs_anchors_and_uses_them(batch):
-    model = build_vae("smoke", decoder_attention="local", decoder_neighbours=4).eval()
+@pytest.mark.parametrize("window", [False, True])
+def test_local_vae_needs_anchors_and_uses_them(batch, window):
+    model = build_vae("smoke", decoder_attention="local", decoder_neighbours=4,
+                      decoder_window=window).eval()
     points, normals, queries = batch[:3]
     with torch.no_grad():
         enc = model.encode(points[:1], normals[:1], sample=False, query_seed=0)
@@ -277,13 +279,48 @@ def test_local_vae_needs_anchors_and_uses_them(batch):
         build_vae("smoke", decoder_attention="sparse")
 
 
-def test_local_attention_equals_the_masked_reference():
+def test_windowed_local_attention_is_continuous_where_the_nearest_set_changes():
+    """Plain k-nearest attention jumps where a query's k nearest anchors change; with the window
+    a token leaves with weight 0, so a 1e-4 step changes the output by O(1e-4) there too."""
+    from dg3dlab.models.attention import LocalCrossAttentionBlock, knn_index
+
+    torch.manual_seed(2)
+    anchors = torch.rand(1, 40, 3) - 0.5
+    tokens = torch.randn(1, 40, 32) * 3
+    x = torch.randn(1, 20000, 32)
+    q = torch.rand(1, 20000, 3) - 0.5
+    step = torch.nn.functional.normalize(torch.randn(1, 20000, 3), dim=-1) * 1e-4
+    jumps = {}
+    for window in (False, True):
+        block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6, window=window).eval()
+        with torch.no_grad():
+            change = (block(x, q, tokens, anchors) - block(x, q + step, tokens, anchors)).norm(dim=-1)[0]
+        switched = (knn_index(q, anchors, 6).sort(-1).values
+                    != knn_index(q + step, anchors, 6).sort(-1).values).any(-1)[0]
+        assert 10 < int(switched.sum()) < 1000               # a few queries cross a switch
+        jumps[window] = change[switched], change[~switched]
+    # (an untrained block is steep: its offset features reach frequency ~10³)
+    plain_switch, plain_smooth = jumps[False]
+    assert plain_switch.min() > 10 * plain_smooth.max()         # a jump at every switch
+    window_switch, window_smooth = jumps[True]
+    assert window_switch.max() <= window_smooth.max()           # no larger than a step elsewhere
+    # the window's weights: 1 − d²/r² of the 6 nearest, r the 7th's distance
+    block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6, window=True)
+    near, log_w = block.windowed(knn_index(q, anchors, 7), q, anchors)
+    d = torch.cdist(q, anchors)[0].sort(-1).values
+    torch.testing.assert_close(log_w[0].exp().sort(-1, descending=True).values,
+                               1 - d[:, :6] ** 2 / d[:, 6:7] ** 2, atol=1e-5, rtol=1e-5)
+    assert near.shape == (1, 20000, 6)
+
+
+@pytest.mark.parametrize("window", [False, True])
+def test_local_attention_equals_the_masked_reference(window):
     """attend (gather k logits, scatter k weights) = SDPA over all M with the k-NN mask, in
     outputs and in gradients; the CPU k-d tree neighbours = brute-force cdist + topk."""
     from dg3dlab.models.attention import LocalCrossAttentionBlock, knn_index
 
     torch.manual_seed(1)
-    block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6)
+    block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6, window=window)
     anchors = torch.rand(2, 40, 3) - 0.5
     tokens = torch.randn(2, 40, 32, requires_grad=True)
     q = torch.rand(2, 300, 3) - 0.5

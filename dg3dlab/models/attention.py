@@ -148,14 +148,21 @@ class LocalCrossAttentionBlock(nn.Module):
     as the reference: it soft-maxes all M columns and checks the mask for empty rows; 2.2× slower
     on a 64³ grid) and gathering (Q, k, C) neighbour tensors (memory-bound). Both give the same
     numbers (tested).
+
+    ``window=True`` also weighs neighbour i by (1 − d_i² / r²), d_i its anchor's distance and r
+    the distance to the (k+1)-th nearest anchor: a token leaves a query's k nearest with weight
+    0, so the decoded field is continuous. Without it the field jumps wherever that set changes
+    (at the shipped classroom VAE's surfaces by 6e-4 on average, 11× what a 2e-4 step changes it
+    elsewhere).
     """
 
     def __init__(self, width: int, heads: int, neighbours: int = 16, offset_frequencies: int = 6,
-                 offset_scale: float = 10.0, mlp_ratio: int = 4):
+                 offset_scale: float = 10.0, mlp_ratio: int = 4, window: bool = False):
         super().__init__()
         if width % heads:
             raise ValueError(f"width {width} is not divisible by heads {heads}")
         self.heads, self.neighbours, self.offset_scale = heads, neighbours, offset_scale
+        self.window = window
         self.norm_q = nn.LayerNorm(width)
         self.norm_context = nn.LayerNorm(width)
         self.q_proj = nn.Linear(width, width)
@@ -172,18 +179,38 @@ class LocalCrossAttentionBlock(nn.Module):
         """(B, Q, 3), (B, M, 3) → (B, 1, Q, M) bool: True at each query's k nearest anchors."""
         return knn_mask(query_xyz, anchors, self.neighbours)
 
+    @property
+    def lookup(self) -> int:
+        """How many nearest anchors a query needs: k, and the (k+1)-th for the window."""
+        return self.neighbours + 1 if self.window else self.neighbours
+
+    def windowed(self, near: torch.Tensor, query_xyz: torch.Tensor, anchors: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``near`` (B, Q, L) of :attr:`lookup` nearest anchors → the k nearest (B, Q, k) and the
+        window's log-weights log(1 − d²/r²) (B, Q, k) fp32; None: no window (or M ≤ k)."""
+        k = self.neighbours
+        if not self.window or near.shape[-1] <= k:
+            return near, None
+        items = torch.arange(near.shape[0], device=near.device)[:, None, None]
+        position = anchors.float()[items, near]                                 # (B, Q, L, 3)
+        d2 = (query_xyz.float()[:, :, None] - position).square().sum(-1)        # (B, Q, L)
+        d2, order = d2.sort(-1)
+        r2 = d2[..., k:k + 1].clamp_min(1e-12)                                  # (B, Q, 1)
+        log_window = (1 - d2[..., :k] / r2).clamp_min(1e-6).log()              # (B, Q, k)
+        return near.gather(-1, order[..., :k]), log_window
+
     def attend(self, query: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
                query_xyz: torch.Tensor, anchors: torch.Tensor,
                near: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Heads' reads (B, H, Q, c) and attention centres Σ_k w_k·a_k (B, H, Q, 3), fp32.
 
         query (B, H, Q, c), keys/values (B, H, M, c), query_xyz (B, Q, 3), anchors (B, M, 3);
-        ``near`` (B, Q, k), each query's k nearest anchors, is found here when not given.
+        ``near`` (B, Q, :attr:`lookup`), each query's nearest anchors, is found here when not given.
         """
         b, h, _, c = query.shape
         if near is None:
-            near = knn_index(query_xyz, anchors, self.neighbours)               # (B, Q, k)
-        near = near.to(query.device)
+            near = knn_index(query_xyz, anchors, self.lookup)                   # (B, Q, k or k+1)
+        near, log_window = self.windowed(near.to(query.device), query_xyz, anchors)  # (B, Q, k)
         if b == 1 and not torch.is_grad_enabled():
             # Decoding a grid: a chunk of nearby queries reads only some of the M tokens
             # (~100 of 256 for a 64³ slab); the dense matmuls need only those columns.
@@ -194,7 +221,10 @@ class LocalCrossAttentionBlock(nn.Module):
             keys, values, anchors = keys[:, :, used], values[:, :, used], anchors[:, used]
         logits = query @ (keys * c ** -0.5).transpose(-1, -2)                   # (B, H, Q, M)
         columns = near[:, None].expand(-1, h, -1, -1)                           # (B, H, Q, k)
-        weights = logits.gather(-1, columns).float().softmax(-1)                # (B, H, Q, k)
+        picked = logits.gather(-1, columns).float()                             # (B, H, Q, k)
+        if log_window is not None:
+            picked = picked + log_window[:, None]                               # (B, H, Q, k)
+        weights = picked.softmax(-1)                                            # (B, H, Q, k)
         if torch.is_grad_enabled() or logits.dtype != torch.float32:
             sparse = logits.new_zeros(logits.shape, dtype=torch.float32)        # (B, H, Q, M)
         else:   # reuse the logits' memory: a fresh (H, Q, M) buffer costs page faults
@@ -215,7 +245,13 @@ class LocalCrossAttentionBlock(nn.Module):
         """The same as :meth:`attend`, read literally: SDPA over all M tokens with a k-NN mask."""
         h = query.shape[1]
         mask = self.neighbour_mask(query_xyz, anchors)                          # (B, 1, Q, M)
-        read = F.scaled_dot_product_attention(query, keys, values, attn_mask=mask)  # (B, H, Q, c)
+        near, log_window = self.windowed(knn_index(query_xyz, anchors, self.lookup),
+                                         query_xyz, anchors)
+        if log_window is not None:   # an additive mask: the window's log-weights, −inf elsewhere
+            mask = torch.full(mask.shape, float("-inf"), device=query.device)   # (B, 1, Q, M)
+            mask = mask.scatter_(-1, near[:, None], log_window[:, None])        # (B, 1, Q, M)
+        read = F.scaled_dot_product_attention(
+            query, keys, values, attn_mask=mask if mask.dtype == torch.bool else mask.to(query.dtype))  # (B, H, Q, c)
         with torch.autocast(query.device.type, enabled=False):
             # anchors as 3 extra value channels, in fp32 (bf16 would lose ~2e-3 of position)
             carried = anchors.float()[:, None].expand(-1, h, -1, -1)            # (B, H, M, 3)
@@ -226,7 +262,7 @@ class LocalCrossAttentionBlock(nn.Module):
     def forward(self, x: torch.Tensor, query_xyz: torch.Tensor, tokens: torch.Tensor,
                 anchors: torch.Tensor, near: torch.Tensor | None = None) -> torch.Tensor:
         """x (B, Q, C) at positions query_xyz (B, Q, 3); tokens (B, M, C) at anchors (B, M, 3);
-        optional precomputed neighbours ``near`` (B, Q, k) (see :meth:`attend`)."""
+        optional precomputed neighbours ``near`` (B, Q, :attr:`lookup`) (see :meth:`attend`)."""
         b, q_count, width = x.shape                                             # (B, Q, C)
         h, m = self.heads, tokens.shape[1]
         ctx = self.norm_context(tokens)                                         # (B, M, C)

@@ -57,6 +57,10 @@ class VAEConfig:
     # VecSetVAE's docstring and the VAE issue's measurements).
     decoder_attention: str = "global"
     decoder_neighbours: int = 16
+    # local only: weigh each token by (1 − d²/r²), r the distance to the (k+1)-th nearest anchor,
+    # so a token leaves the k nearest with weight 0 and the field is continuous (see
+    # LocalCrossAttentionBlock). False: plain k-nearest (the shipped classroom checkpoint).
+    decoder_window: bool = False
     # 0: every query point X0[i] attends to all N surface points (paper). k > 0: only to its k
     # nearest surface points, so token i can only describe the surface around X0[i].
     encoder_neighbours: int = 0
@@ -127,7 +131,8 @@ class VecSetVAE(nn.Module):
         if config.decoder_attention == "global":
             self.query_cross = CrossAttentionBlock(w, config.heads)
         elif config.decoder_attention == "local":
-            self.query_cross = LocalCrossAttentionBlock(w, config.heads, config.decoder_neighbours)
+            self.query_cross = LocalCrossAttentionBlock(w, config.heads, config.decoder_neighbours,
+                                                        window=config.decoder_window)
         else:
             raise ValueError(f"decoder_attention must be 'global' or 'local', "
                              f"got {config.decoder_attention!r}")
@@ -278,7 +283,7 @@ class VecSetVAE(nn.Module):
             pts = torch.as_tensor(xyz).to(param.device, param.dtype)             # (P, 3)
             near = None
             if self.local and len(pts):   # one k-d tree query for all points (~20 % faster)
-                near = knn_index(pts[None], anchors, self.config.decoder_neighbours)  # (1, P, k)
+                near = knn_index(pts[None], anchors, self.query_cross.lookup)   # (1, P, k or k+1)
             out = []
             with torch.no_grad(), torch.autocast(param.device.type, dtype=torch.bfloat16,
                                                  enabled=bf16):
