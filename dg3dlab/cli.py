@@ -222,7 +222,8 @@ def cmd_train_vae(args) -> int:
 
     from . import distributed
 
-    model_cfg, train_cfg = vae_presets(args.preset, args.steps, args.lr, args.batch_size)
+    model_cfg, train_cfg = vae_presets(args.preset, args.steps, args.lr, args.batch_size,
+                                       decoder_window=True if args.decoder_window else None)
     if args.init is not None:   # an unusable start checkpoint fails before any pair is made
         from .checkpoint import load_checkpoint
         load_checkpoint(args.init, "vae")
@@ -242,7 +243,8 @@ def cmd_train_vae(args) -> int:
         "commit": git_commit(), "preset": args.preset, "device": args.device, "processes": world,
         "seed": train_cfg.seed, "data_seed": train_cfg.data_seed, "n_pairs": train_cfg.n_pairs,
         "steps": result.steps, "train_seconds": round(result.seconds, 1), "precision": result.precision,
-        "lr": train_cfg.lr, "batch_size": train_cfg.batch_size, "init": _init_record(args.init),
+        "lr": train_cfg.lr, "batch_size": train_cfg.batch_size,
+        "decoder_window": model_cfg.decoder_window, "init": _init_record(args.init),
         "final_heldout_batch": result.final, "machine": machine()})
     print(f"{result.checkpoint}: {result.steps} steps in {result.seconds / 60:.1f} min; "
           f"last held-out: {json.dumps(result.final)}")
@@ -594,6 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lr", type=_positive_float, default=None, help="override the preset's peak learning rate")
     s.add_argument("--batch-size", type=_positive_int, default=None,
                    help="override the preset's shapes a step (over all processes)")
+    s.add_argument("--decoder-window", action="store_true",
+                   help="local decoder: weigh each token by 1 − d²/r² (r: the (k+1)-th nearest anchor's "
+                        "distance), so the decoded field is continuous")
     s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: made under runs/)")
     s.add_argument("--device", default="cpu", type=_device, help="cpu (default) or cuda")
     s.add_argument("--workers", type=_positive_int, default=2, help="processes for pair generation")

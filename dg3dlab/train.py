@@ -23,7 +23,7 @@ from .checkpoint import load_checkpoint, load_state_strict, save_checkpoint, wei
 from .data.pairs import PairDataset, near_sample_blocks
 from .distributed import (batch_shard, is_main_process, keep_local, mean_over_processes, randn_local,
                           rank_and_world)
-from .errors import CheckpointError, DataError
+from .errors import CheckpointError, DataError, UsageError
 from .hardware import retain_freed_memory, training_precision
 from .models.vae import VAE_PRESETS, VAEConfig, VecSetVAE
 
@@ -493,11 +493,19 @@ def train_vae(out: str | Path, model_config: VAEConfig, train_config: VAETrainCo
 
 
 def vae_presets(name: str, steps: int | None = None, lr: float | None = None,
-                batch_size: int | None = None) -> tuple[VAEConfig, VAETrainConfig]:
+                batch_size: int | None = None, decoder_window: bool | None = None
+                ) -> tuple[VAEConfig, VAETrainConfig]:
     """The (model, training) configs of a preset, optionally with another step count / peak lr /
-    batch size (shapes a step, over all processes)."""
+    batch size (shapes a step, over all processes) / local decoder window
+    (``VAEConfig.decoder_window``; a :class:`UsageError` for a preset that decodes globally)."""
     if name not in VAE_PRESETS or name not in VAE_TRAIN_PRESETS:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(VAE_TRAIN_PRESETS)}")
+    model = VAE_PRESETS[name]
+    if decoder_window is not None:
+        if decoder_window and model.decoder_attention != "local":
+            raise UsageError(f"the decoder window needs a local decoder; preset {name!r} decodes "
+                             f"globally (every query reads all tokens: nothing to window)")
+        model = replace(model, decoder_window=decoder_window)
     tc = VAE_TRAIN_PRESETS[name]
     if steps is not None:
         tc = replace(tc, steps=steps)
@@ -505,4 +513,4 @@ def vae_presets(name: str, steps: int | None = None, lr: float | None = None,
         tc = replace(tc, lr=lr)
     if batch_size is not None:
         tc = replace(tc, batch_size=batch_size)
-    return VAE_PRESETS[name], tc
+    return model, tc

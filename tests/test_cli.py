@@ -131,6 +131,20 @@ def test_train_vae_batch_size_overrides_the_preset(smoke_pairs, tmp_path):
     assert manifest["batch_size"] == 2 and "--batch-size 2" in manifest["command"]
 
 
+def test_train_vae_decoder_window_needs_a_local_decoder(smoke_pairs, tmp_path, capsys):
+    """--decoder-window on the smoke preset (a global decoder) is one line and exit 2, before any
+    training; on a local preset it sets VAEConfig.decoder_window."""
+    from dg3dlab.train import vae_presets
+
+    code = main(["train-vae", "--preset", "smoke", "--steps", "2", "--decoder-window",
+                 "--data", str(smoke_pairs), "--out", str(tmp_path / "vae.pt"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "local decoder" in err[0]
+    assert not (tmp_path / "vae.pt").exists()
+    model, _ = vae_presets("classroom", decoder_window=True)
+    assert model.decoder_window and not vae_presets("classroom")[0].decoder_window
+
+
 @pytest.mark.parametrize("start", ["missing", "garbage", "a refiner"])
 def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     """--init that is absent, not a checkpoint, or a checkpoint of another kind: exit 2 with one
