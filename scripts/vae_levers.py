@@ -153,14 +153,15 @@ def test_time_levers(checkpoint: str, shapes: int, data: str, names: list[str]) 
     return rows
 
 
-def store_test_time(path: Path, rows: list[dict], checkpoint: str, shapes: int) -> None:
+def store_test_time(path: Path, rows: list[dict], checkpoint: str, commit: str) -> None:
     """Add measured rows to ``test_time.json``, replacing the same (setting, checkpoint, shapes);
-    each row carries its own commit and machine (the file's first rows: the file's)."""
+    each row carries its own commit (HEAD when the run started) and machine (the file's first
+    rows: the file's)."""
     stored = read_json(path, {"rows": []})
     legacy = {k: stored[k] for k in ("checkpoint", "commit", "machine", "note") if k in stored}
     old = [{**legacy, **r} for r in stored["rows"]]
     for r in rows:
-        r.update(checkpoint=checkpoint, commit=git_commit(), machine=machine())
+        r.update(checkpoint=checkpoint, commit=commit, machine=machine())
     same = {(r["setting"], r["checkpoint"], r["eval"]["n_shapes"]) for r in rows}
     kept = [r for r in old if (r["setting"], r.get("checkpoint"), r["eval"]["n_shapes"]) not in same]
     atomic_write_text(path, json.dumps(
@@ -278,8 +279,9 @@ def main() -> None:
         atomic_write_text(cost_path, json.dumps(stored, indent=1))
         return
     if args.test_time:
+        commit = git_commit()   # read now: a run takes minutes and HEAD may move meanwhile
         rows = test_time_levers(args.vae, args.shapes, args.data, args.settings or list(TEST_TIME))
-        store_test_time(results / "test_time.json", rows, args.vae, args.shapes)
+        store_test_time(results / "test_time.json", rows, args.vae, commit)
         return
     json_path = results / "levers.json"
     have = {key(r) for r in read_rows(json_path)["rows"]}
