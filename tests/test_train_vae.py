@@ -1,3 +1,4 @@
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -130,6 +131,26 @@ def test_ensemble_sdf_is_the_mean_of_its_encodings_fields(trained, pairs):
     np.testing.assert_allclose(three, (fields[0] + fields[1] + fields[2]) / 3, atol=1e-6)
     with pytest.raises(ValueError, match="encodings"):
         ensemble_sdf(model, pair.fine_points, pair.fine_normals, 0)
+
+
+def test_eval_vae_encodings_reach_the_evaluation_and_the_record(trained, pairs, tmp_path, monkeypatch):
+    """--encodings K is passed to every reconstruction and, with --record, kept in the command."""
+    import shutil
+
+    import dg3dlab.evaluate as evaluate
+
+    ckpt = tmp_path / "vae.pt"
+    shutil.copy(trained.checkpoint, ckpt)
+    seen = []
+    real = evaluate.reconstruct
+    monkeypatch.setattr(evaluate, "reconstruct",
+                        lambda *a, **kw: seen.append(kw["encodings"]) or real(*a, **kw))
+    assert main(["eval-vae", "--ckpt", str(ckpt), "--data", str(pairs), "--resolution", "16",
+                 "--points", "1000", "--max-shapes", "1", "--encodings", "2", "--record",
+                 "--quiet"]) == 0
+    assert seen == [2, 2]                                         # VAE(fine) and VAE(coarse)
+    record = json.loads(ckpt.with_suffix(".manifest.json").read_text())["eval"]
+    assert "--encodings 2" in record["command"] and record["n_shapes"] == 1
 
 
 def test_training_leaves_denormals_alone_afterwards(trained, pairs, tmp_path):

@@ -244,14 +244,17 @@ class LocalCrossAttentionBlock(nn.Module):
                       ) -> tuple[torch.Tensor, torch.Tensor]:
         """The same as :meth:`attend`, read literally: SDPA over all M tokens with a k-NN mask."""
         h = query.shape[1]
-        mask = self.neighbour_mask(query_xyz, anchors)                          # (B, 1, Q, M)
         near, log_window = self.windowed(knn_index(query_xyz, anchors, self.lookup),
                                          query_xyz, anchors)
-        if log_window is not None:   # an additive mask: the window's log-weights, −inf elsewhere
-            mask = torch.full(mask.shape, float("-inf"), device=query.device)   # (B, 1, Q, M)
+        if log_window is None:
+            mask = self.neighbour_mask(query_xyz, anchors)                      # (B, 1, Q, M)
+            read_mask = mask
+        else:   # an additive mask: the window's log-weights at the k nearest, −inf elsewhere
+            shape = (query.shape[0], 1, query.shape[2], anchors.shape[1])
+            mask = torch.full(shape, float("-inf"), device=query.device)        # (B, 1, Q, M)
             mask = mask.scatter_(-1, near[:, None], log_window[:, None])        # (B, 1, Q, M)
-        read = F.scaled_dot_product_attention(
-            query, keys, values, attn_mask=mask if mask.dtype == torch.bool else mask.to(query.dtype))  # (B, H, Q, c)
+            read_mask = mask.to(query.dtype)
+        read = F.scaled_dot_product_attention(query, keys, values, attn_mask=read_mask)  # (B, H, Q, c)
         with torch.autocast(query.device.type, enabled=False):
             # anchors as 3 extra value channels, in fp32 (bf16 would lose ~2e-3 of position)
             carried = anchors.float()[:, None].expand(-1, h, -1, -1)            # (B, H, M, 3)
