@@ -15,7 +15,7 @@ $DG train-vae --preset classroom --steps 8000 --out "$RUN/first/vae_classroom.pt
 $DG train-vae --preset classroom --init "$RUN/first/vae_classroom.pt" --lr 3e-4 --steps 3000 \
     --out "$RUN/vae_classroom.pt" --data "$PAIRS"
 cp "$RUN/vae_classroom.pt" "$RUN/vae_classroom.manifest.json" "$RUN/vae_classroom.history.json" "$CK/"
-$DG eval-vae --ckpt "$CK/vae_classroom.pt" --data "$PAIRS" --narrow-band 0.03 --record
+$DG eval-vae --ckpt "$CK/vae_classroom.pt" --data "$PAIRS" --narrow-band 0.04 --record
 $DG train-flow --preset classroom --variant full --out runs/refiner-classroom/refiner_classroom.pt --data "$PAIRS"
 cp runs/refiner-classroom/refiner_classroom.{pt,manifest.json,history.json} "$CK/"
 $DG eval-flow --ckpt "$CK/refiner_classroom.pt" --data "$PAIRS" --record

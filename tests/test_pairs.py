@@ -134,7 +134,7 @@ def test_a_smaller_request_never_shrinks_a_pair_folder(tmp_path, monkeypatch):
     """The lecture preset (fewer pairs) once rewrote the classroom folder's manifest to its own n,
     silently halving a later classroom run's training set. Now the folder keeps its n, and a run
     reads its first n pairs through ``limit``."""
-    from dg3dlab.cli import _pairs_for
+    from dg3dlab.cli.commands import _pairs_for
 
     monkeypatch.chdir(tmp_path)
     root = _pairs_for("smoke", 6, 0, None, 1, True)

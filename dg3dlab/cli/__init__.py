@@ -1,0 +1,224 @@
+"""The ``dg3dlab`` command: one sub-command per stage, ``--help`` on each.
+
+Errors a user can cause (bad mesh, missing data, bad option) print one line
+``dg3dlab: error: …`` on stderr and exit with status 2 — never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import argtypes as arg
+from .commands import (cmd_pairs, cmd_degrade, cmd_compare, cmd_curation_table, cmd_samples,
+                       cmd_demo, cmd_train_vae, cmd_eval_vae, cmd_train_flow, cmd_eval_flow,
+                       cmd_ablate, cmd_refine, cmd_bench, cmd_info)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from ..config import PRESET_NAMES
+    from ..data.degrade import DEFAULT_DEGRADATION, DEGRADATIONS
+
+    p = argparse.ArgumentParser(prog="dg3dlab", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("pairs", help="make coarse–fine training pairs (cached, resumable)")
+    s.add_argument("--n", type=arg.positive_int, required=True, help="number of pairs")
+    s.add_argument("--seed", type=arg.seed, default=0, help="dataset seed (fixes shapes and split)")
+    s.add_argument("--out", required=True, type=arg.output_dir, help="output directory")
+    s.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
+                   help=f"degradation (default: {DEFAULT_DEGRADATION})")
+    s.add_argument("--workers", type=arg.positive_int, default=1, help="processes")
+    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_pairs)
+
+    s = sub.add_parser("degrade", help="make a coarse version of any mesh file")
+    s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("-o", "--output", required=True, type=arg.output_file, help="output mesh (format from extension)")
+    s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION)
+    s.add_argument("--seed", type=arg.seed, default=0)
+    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000)
+    s.set_defaults(func=cmd_degrade)
+
+    s = sub.add_parser("compare", help="Chamfer, F-score, normal consistency, IoU of two meshes")
+    s.add_argument("pred")
+    s.add_argument("gt")
+    s.add_argument("--points", type=arg.positive_int, default=100_000)
+    s.add_argument("--tau", type=arg.positive_float, default=0.01)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_compare)
+
+    s = sub.add_parser("curation-table",
+                       help="coarse-vs-fine metrics per degradation × family (markdown + JSON)")
+    s.add_argument("--per-family", type=arg.positive_int, default=3)
+    s.add_argument("--seed", type=arg.seed, default=0)
+    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
+    s.add_argument("--points", type=arg.positive_int, default=100_000)
+    s.add_argument("--out", required=True, type=arg.output_dir)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_curation_table)
+
+    s = sub.add_parser("samples", help="regenerate data_samples/ (one pair per family)")
+    s.add_argument("--out", default="data_samples", type=arg.output_dir)
+    s.add_argument("--seed", type=arg.seed, default=2025)
+    s.set_defaults(func=cmd_samples)
+
+    s = sub.add_parser("demo", help="run the pipeline on the shipped samples and write a picture")
+    s.add_argument("--samples", default=None, help="samples folder (default: the shipped one)")
+    s.add_argument("--out", default="out/demo", type=arg.output_dir)
+    s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("train-vae", help="train the VecSet VAE (checkpoints, --resume)")
+    s.add_argument("--preset", choices=("smoke", "lecture", "classroom", "paper"), default="classroom")
+    s.add_argument("--out", required=True, type=arg.output_file, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--steps", type=arg.positive_int, default=None, help="override the preset's steps")
+    s.add_argument("--resume", action="store_true", help="continue from the saved state")
+    s.add_argument("--init", default=None, metavar="CKPT",
+                   help="warm-start from this VAE checkpoint's weights (fine-tuning; same architecture)")
+    s.add_argument("--lr", type=arg.positive_float, default=None, help="override the preset's peak learning rate")
+    s.add_argument("--batch-size", type=arg.positive_int, default=None,
+                   help="override the preset's shapes a step (over all processes)")
+    s.add_argument("--decoder-window", action="store_true",
+                   help="local decoder: weigh each token by 1 − d²/r² (r: the (k+1)-th nearest anchor's "
+                        "distance), so the decoded field is continuous")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: made under runs/)")
+    s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
+    s.add_argument("--workers", type=arg.positive_int, default=2, help="processes for pair generation")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_vae)
+
+    s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
+    s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the checkpoint's, made if missing)")
+    s.add_argument("--resolution", type=arg.grid_resolution, default=64)
+    s.add_argument("--points", type=arg.positive_int, default=100_000)
+    s.add_argument("--max-shapes", type=arg.positive_int, default=None)
+    s.add_argument("--device", default="cpu", type=arg.device)
+    s.add_argument("--workers", type=arg.positive_int, default=2)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
+    s.add_argument("--narrow-band", type=arg.positive_float, default=None,
+                   help="decode exactly only near the surface: within this band and along every crossing "
+                        "(e.g. 0.03; several times faster, the same mesh on measured shapes)")
+    s.add_argument("--encodings", type=arg.positive_int, default=1,
+                   help="mesh the mean field of this many encodings of each shape (other random points and "
+                        "FPS anchors each; a test-time ensemble at this many times the decoding cost)")
+    s.add_argument("--preview", default=None, metavar="PNG", type=arg.png_path,
+                   help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
+    s.add_argument("--preview-shapes", type=arg.positive_int, default=6, help="shapes in --preview (one per family)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_eval_vae)
+
+    def refine_options(s):
+        s.add_argument("--steps", type=arg.positive_int, default=10, help="sampler steps")
+        s.add_argument("--cfg", type=arg.finite_float, default=1.0, help="classifier-free guidance scale (1: off)")
+        s.add_argument("--noise-aug", type=arg.noise_level, default=0, help="integer DDPM noise level added to z0")
+        s.add_argument("--sampler", choices=("euler", "heun"), default="euler")
+        s.add_argument("--resolution", type=arg.grid_resolution, default=64, help="marching-cubes grid")
+        s.add_argument("--seed", type=arg.seed, default=0)
+        s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
+        s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
+
+    from ..refiner import FLOW_TRAIN_PRESETS, VARIANTS
+
+    s = sub.add_parser("train-flow", help="train the flow refiner of one ablation variant")
+    s.add_argument("--preset", choices=tuple(FLOW_TRAIN_PRESETS), default="classroom")
+    s.add_argument("--variant", choices=tuple(VARIANTS), default="full")
+    s.add_argument("--out", required=True, type=arg.output_file, help="weights checkpoint to write (state saved beside it)")
+    s.add_argument("--steps", type=arg.nonnegative_int, default=None, help="override the preset's steps (0: untrained)")
+    s.add_argument("--resume", action="store_true")
+    s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
+    s.add_argument("--device", default="cpu", type=arg.device)
+    s.add_argument("--workers", type=arg.positive_int, default=2)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_train_flow)
+
+    s = sub.add_parser("eval-flow", help="held-out metrics of a refiner checkpoint")
+    s.add_argument("--ckpt", default=None, help="default: the shipped classroom refiner")
+    s.add_argument("--data", default=None)
+    s.add_argument("--points", type=arg.positive_int, default=100_000)
+    s.add_argument("--max-shapes", type=arg.positive_int, default=None)
+    s.add_argument("--workers", type=arg.positive_int, default=2)
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
+    s.add_argument("--quiet", action="store_true")
+    refine_options(s)
+    s.set_defaults(func=cmd_eval_flow)
+
+    from ..ablation import ABLATION_PRESETS
+    s = sub.add_parser("ablate", help="the paper's ablation table (Table 2) at classroom scale")
+    s.add_argument("--preset", choices=tuple(ABLATION_PRESETS), default="classroom")
+    s.add_argument("--seeds", type=arg.positive_int, default=1, help="seeds 0 … K-1 per trained row")
+    s.add_argument("--out", required=True, type=arg.output_dir, help="output folder (a rerun resumes it)")
+    s.add_argument("--rows", default=None, help="comma-separated subset of the rows (default: all)")
+    s.add_argument("--vae", default=None,
+                   help="VAE checkpoint (default: the shipped one; smoke: a tiny one made on the spot)")
+    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the VAE's)")
+    s.add_argument("--report-only", action="store_true",
+                   help="only rebuild the table and plots from the stored results in --out")
+    s.add_argument("--inception", default=None,
+                   help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
+    s.add_argument("--device", default="cpu", type=arg.device)
+    s.add_argument("--workers", type=arg.positive_int, default=2,
+                   help="processes for pair generation and for the row × seed runs "
+                        "(the CPU threads are split between them)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_ablate)
+
+    s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
+    s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("-o", "--output", required=True, type=arg.output_file, help="refined mesh (format from the extension)")
+    s.add_argument("--image", default=None,
+                   help="prompt image: the object's front view, as the training prompts (pixel-aligned "
+                        "features read it by projecting each token with that camera); default: a "
+                        "front view rendered from the input")
+    s.add_argument("--ckpt", default=None, help="refiner checkpoint (default: the shipped one)")
+    s.add_argument("--preview", default=None, type=arg.png_path, help="write an input-vs-refined PNG here")
+    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000)
+    s.add_argument("--quiet", action="store_true")
+    refine_options(s)
+    s.set_defaults(func=cmd_refine)
+
+    s = sub.add_parser("bench", help="time the hot paths against baselines measured in the same run")
+    s.add_argument("--quick", action="store_true", help="smaller sizes (≤ 60 s)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--out", default=None, type=arg.output_file, help="also write the JSON here")
+    s.add_argument("--plot", default=None, type=arg.png_path, help="write a PNG of speed-ups and scaling here")
+    s.add_argument("--markdown", default=None, type=arg.output_file, help="write the README's tables (Markdown) here")
+    s.set_defaults(func=cmd_bench)
+
+    s = sub.add_parser("info", help="versions and backends in use")
+    s.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ..errors import Dg3dError
+    from ..geometry.grid import EmptySurfaceError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in manifests
+    if args.command in ("train-vae", "train-flow", "ablate", "pairs"):
+        from .._provenance import git_commit
+        git_commit()   # the commit a long run started from (cached for its manifest)
+    try:
+        return args.func(args)
+    except (Dg3dError, EmptySurfaceError) as exc:
+        print(f"dg3dlab: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:   # the disk or the file system refused (full, permissions, …)
+        print(f"dg3dlab: error: {exc.strerror or exc}"
+              + (f": {exc.filename}" if exc.filename else ""), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dg3dlab: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        if "torch.distributed" in sys.modules:   # leave a torchrun process group cleanly
+            from ..distributed import teardown
+
+            teardown()
+

@@ -1,0 +1,108 @@
+"""Argument types of the ``dg3dlab`` command: each refuses a bad value with one line, before
+any work starts (argparse prints it as ``dg3dlab COMMAND: error: …`` and exits 2)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, not {text}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or a positive integer, not {text}")
+    return value
+
+
+def seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2**32:   # numpy's and torch's common range
+        raise argparse.ArgumentTypeError(f"a seed must be in 0 .. 2**32 - 1, not {text}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:   # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, not {text}")
+    return value
+
+
+def png_path(text: str) -> str:
+    """A picture to write at the end of a long command: refused up front, not after the work."""
+    path = Path(text)
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"a picture is written as PNG: {text} does not end in .png")
+    return output_file(text)
+
+
+def device(text: str) -> str:
+    """cpu, cuda or cuda:N — refused at once where torch cannot compute (no CUDA here, a typo)."""
+    from ..errors import UsageError
+    from ..hardware import check_device
+
+    try:
+        return check_device(text)
+    except UsageError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def output_file(text: str) -> str:
+    """A file to write at the end: refused up front when it could not be written (a folder
+    already there, or a plain file where one of its folders should be)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; give a file name")
+    _writable_parent(path, text)
+    return text
+
+
+def output_dir(text: str) -> str:
+    """A folder to write into (made if missing): refused up front when a file is in the way."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a file, not a folder")
+    _writable_parent(path, text)
+    return text
+
+
+def _writable_parent(path: Path, text: str) -> None:
+    for parent in path.absolute().parents:   # the nearest one that exists must be a folder
+        if parent.exists():
+            if not parent.is_dir():
+                raise argparse.ArgumentTypeError(f"cannot write {text}: {parent} is a file, not a folder")
+            return
+
+
+MIN_GRID_RESOLUTION = 8   # below this marching cubes cannot show a shape
+
+
+def grid_resolution(text: str) -> int:
+    value = int(text)
+    if value < MIN_GRID_RESOLUTION:
+        raise argparse.ArgumentTypeError(f"a grid needs at least {MIN_GRID_RESOLUTION} points a side, not {text}")
+    return value
+
+
+def noise_level(text: str) -> int:
+    from ..flow import NoiseSchedule
+
+    value, top = int(text), NoiseSchedule().n_levels
+    if not 0 <= value <= top:
+        raise argparse.ArgumentTypeError(f"the noise-augmentation level is an integer in 0 .. {top}, not {text}")
+    return value
