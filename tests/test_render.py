@@ -246,3 +246,32 @@ def test_pyvista_screenshot_subprocess(tmp_path):
     assert img.shape[:2] == (96, 96)
     assert img.std() > 0
     assert [p.name for p in tmp_path.iterdir()] == ["sphere.png"]
+
+
+def test_vae_preview_captions_each_panel_with_its_own_distance(tmp_path, monkeypatch):
+    """eval-vae --preview: a shape per column, its family above; below each reconstruction its
+    own Chamfer-L1 (the caption sits under the panel it describes, not above the next row)."""
+    from types import SimpleNamespace
+
+    from dg3dlab.viz import demo, preview
+
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+    cds = {"vae_fine": 0.0071, "coarse": 0.0123, "vae_coarse": 0.0135}
+    examples = [{"family": "golf_ball", "index": 3, "chamfer_l1": cds,
+                 "meshes": {"fine": ball, "vae_fine": ball, "coarse": ball, "vae_coarse": None}}]
+    report = SimpleNamespace(examples=examples, vae_fine={"chamfer_l1": 0.008, "iou": 0.9})
+    seen = {}
+    real_save_grid = demo._save_grid
+
+    def keep_axes(fig, axes, row_labels, title, picture):
+        seen["axes"], seen["rows"] = axes, row_labels
+        return real_save_grid(fig, axes, row_labels, title, picture)
+
+    monkeypatch.setattr(demo, "_save_grid", keep_axes)
+    out = preview.save_vae_preview(report, tmp_path / "look.png")
+    assert out.stat().st_size > 0
+    column = seen["axes"][:, 0]
+    assert column[0].get_title() == "golf ball" and column[0].get_xlabel() == ""
+    assert [ax.get_title() for ax in column[1:]] == ["", "", ""]
+    assert [ax.get_xlabel() for ax in column[1:]] == ["CD-L1 0.0071", "CD-L1 0.0123", "empty decode"]
+    assert seen["rows"] == ["fine (target)", "VAE(fine)", "coarse input", "VAE(coarse)"]

@@ -47,7 +47,7 @@ VAE_PREVIEW_ROWS = (("fine", "fine (target)"), ("vae_fine", "VAE(fine)"), ("coar
 def save_vae_preview(report, path: str | Path, title: str | None = None) -> Path:
     """Write a PNG of the kept examples of ``report`` (a :class:`dg3dlab.evaluate.VAEEvalReport`
     made with ``keep_examples``): shapes as columns, fine / VAE(fine) / coarse / VAE(coarse) as
-    rows, each titled with its Chamfer-L1 to the fine shape. Written atomically."""
+    rows, each captioned below with its Chamfer-L1 to the fine shape. Written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -63,13 +63,15 @@ def save_vae_preview(report, path: str | Path, title: str | None = None) -> Path
     for j, ex in enumerate(report.examples):
         for i, (key, _) in enumerate(VAE_PREVIEW_ROWS):
             ax, mesh = axes[i, j], ex["meshes"][key]
+            if key == "fine":   # the column's name above it; each panel's distance right below it
+                ax.set_title(ex["family"].replace("_", " "), fontsize=8)
             if mesh is None:   # an empty decode
                 ax.imshow(np.ones((8, 8, 3)))
-                ax.set_title("empty decode", fontsize=8)
+                ax.set_xlabel("empty decode", fontsize=8)
             else:
                 ax.imshow(render_mesh(mesh, THREE_QUARTER).rgb())
-                ax.set_title(ex["family"].replace("_", " ") if key == "fine"
-                             else f"CD-L1 {ex['chamfer_l1'][key]:.4f}", fontsize=8)
+                if key != "fine":
+                    ax.set_xlabel(f"CD-L1 {ex['chamfer_l1'][key]:.4f}", fontsize=8, labelpad=2)
             ax.set_xticks([])
             ax.set_yticks([])
     return _save_grid(fig, axes, [label for _, label in VAE_PREVIEW_ROWS],
