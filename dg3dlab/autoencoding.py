@@ -73,11 +73,12 @@ def ensemble_sdf(model: VecSetVAE, points: np.ndarray, normals: np.ndarray, enco
 
 def reconstruct(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,
                 resolution: int = 64, seed: int = 0, narrow_band: float | None = None,
-                encodings: int = 1) -> trimesh.Trimesh:
+                encodings: int = 1, level: float = 0.0) -> trimesh.Trimesh:
     """Encode then decode one surface: the VAE's reconstruction as a mesh (``encodings`` > 1:
-    of the mean field of that many encodings, :func:`ensemble_sdf`)."""
+    of the mean field of that many encodings, :func:`ensemble_sdf`). ``level`` (world units):
+    mesh the set SDF = level instead of the surface (> 0 thickens, < 0 thins)."""
     return sdf_to_mesh(ensemble_sdf(model, points, normals, encodings, seed), resolution,
-                       narrow_band=narrow_band)
+                       narrow_band=narrow_band, level=level)
 
 
 def decode_token_subset(model: VecSetVAE, points: np.ndarray, normals: np.ndarray,

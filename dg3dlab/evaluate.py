@@ -88,7 +88,7 @@ def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: s
 def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
                  n_points: int = DEFAULT_METRIC_POINTS, max_shapes: int | None = None,
                  progress: bool = True, narrow_band: float | None = None,
-                 keep_examples: int = 0, encodings: int = 1) -> VAEEvalReport:
+                 keep_examples: int = 0, encodings: int = 1, level: float = 0.0) -> VAEEvalReport:
     """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
 
     ``narrow_band`` (e.g. 0.03) decodes with exact queries near the surface only (several times
@@ -97,6 +97,8 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
     :func:`dg3dlab.viz.preview.save_vae_preview`).
     ``encodings`` > 1: each reconstruction meshes the mean field of that many encodings
     (:func:`dg3dlab.autoencoding.ensemble_sdf`), at that many times the decoding cost.
+    ``level`` (world units): mesh each decoded field's level set SDF = level, not its zero set
+    (a test of whether the decoder's surfaces sit off zero, e.g. thin walls decoded too thin).
     """
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
@@ -116,7 +118,8 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
                                ("vae_coarse", pair.coarse_points, pair.coarse_normals)):
             try:
                 recon[name] = reconstruct(model, pts, nrm, resolution, seed=pair.index,
-                                          narrow_band=narrow_band, encodings=encodings)
+                                          narrow_band=narrow_band, encodings=encodings,
+                                          level=level)
             except EmptySurfaceError:
                 recon[name] = None
                 failures += 1

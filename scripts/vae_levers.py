@@ -15,7 +15,9 @@ against the recipe's (alternating, random batches; every run is added to
 
 ``--test-time`` instead measures levers that need no training, on the shipped checkpoint: more
 surface points given to the encoder, more tokens (FPS query points) than it was trained with, the
-mean field of several encodings (``eval-vae --encodings K``).
+mean field of several encodings (``eval-vae --encodings K``), another iso-level than 0 (``eval-vae
+--level L``: do the decoded surfaces sit off zero?). ``--split train`` measures them on training
+pairs instead (to choose a setting without looking at the held-out pairs).
 
 Results go to ``results/vae-levers/levers.json`` (rewritten atomically after every lever, so an
 interrupted run keeps what it finished and a re-run skips it) and a Markdown table beside it.
@@ -122,8 +124,9 @@ def run_lever(name: str, lever: Lever, budget: int, shapes: int, data: str, out:
             "train_config": asdict(train_cfg), "model_config": asdict(model_cfg)}
 
 
-# name → VAEConfig overrides applied to a trained model at evaluation only; "encodings" is
-# evaluate_vae's: mesh the mean field of that many encodings (dg3dlab.autoencoding.ensemble_sdf)
+# name → VAEConfig overrides applied to a trained model at evaluation only; "encodings" and
+# "level" are evaluate_vae's: mesh the mean field of that many encodings
+# (dg3dlab.autoencoding.ensemble_sdf); mesh the level set SDF = level instead of the zero set
 TEST_TIME: dict[str, dict] = {
     "as trained (4 096 points, 256 tokens)": {},
     "8 192 encoder points": {"n_points": 8192},
@@ -131,22 +134,28 @@ TEST_TIME: dict[str, dict] = {
     "8 192 points, 384 tokens": {"n_points": 8192, "n_tokens": 384},
     "mean field of 4 encodings": {"encodings": 4},
     "mean field of 8 encodings": {"encodings": 8},
+    "iso-level -0.002": {"level": -0.002},
+    "iso-level -0.001": {"level": -0.001},
+    "iso-level +0.001": {"level": 0.001},
+    "iso-level +0.002": {"level": 0.002},
 }
 
 
-def test_time_levers(checkpoint: str, shapes: int, data: str, names: list[str]) -> list[dict]:
+def test_time_levers(checkpoint: str, shapes: int, data: str, names: list[str],
+                     split: str = "heldout") -> list[dict]:
     model, _ = build_vae_from_checkpoint(checkpoint)
     trained = model.config
     rows = []
     for name in names:
         overrides = dict(TEST_TIME[name])
         encodings = overrides.pop("encodings", 1)
+        level = overrides.pop("level", 0.0)
         model.config = replace(trained, **overrides)   # the encoder reads these at each call
         t0 = time.perf_counter()
-        report = evaluate_vae(model, data, max_shapes=shapes, narrow_band=0.03, progress=False,
-                              encodings=encodings)
-        rows.append({"setting": name, "overrides": TEST_TIME[name], "eval": report.as_json(),
-                     "seconds": round(time.perf_counter() - t0, 1)})
+        report = evaluate_vae(model, data, split=split, max_shapes=shapes, narrow_band=0.03,
+                              progress=False, encodings=encodings, level=level)
+        rows.append({"setting": name, "overrides": TEST_TIME[name], "split": split,
+                     "eval": report.as_json(), "seconds": round(time.perf_counter() - t0, 1)})
         print(f"{name}: IoU {report.vae_fine['iou']:.4f}, CD-L1 {report.vae_fine['chamfer_l1']:.5f}, "
               f"F {report.vae_fine['fscore']:.4f}, headroom {report.headroom:.3f}", flush=True)
     model.config = trained
@@ -162,10 +171,13 @@ def store_test_time(path: Path, rows: list[dict], checkpoint: str, commit: str) 
     old = [{**legacy, **r} for r in stored["rows"]]
     for r in rows:
         r.update(checkpoint=checkpoint, commit=commit, machine=machine())
-    same = {(r["setting"], r["checkpoint"], r["eval"]["n_shapes"]) for r in rows}
-    kept = [r for r in old if (r["setting"], r.get("checkpoint"), r["eval"]["n_shapes"]) not in same]
+    def same_as(r: dict) -> tuple:
+        return r["setting"], r.get("checkpoint"), r["eval"]["n_shapes"], r.get("split", "heldout")
+
+    same = {same_as(r) for r in rows}
+    kept = [r for r in old if same_as(r) not in same]
     atomic_write_text(path, json.dumps(
-        {"command": "python scripts/vae_levers.py --test-time --shapes S [--settings ...]",
+        {"command": "python scripts/vae_levers.py --test-time --shapes S [--split SPLIT] [--settings ...]",
          "rows": kept + rows}, indent=1))
 
 
@@ -251,7 +263,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", default="runs/pairs-classroom-s0")
     parser.add_argument("--steps", type=int, default=1500)
-    parser.add_argument("--shapes", type=int, default=30, help="first N held-out pairs")
+    parser.add_argument("--shapes", type=int, default=30, help="first N held-out pairs (with --test-time: of --split)")
     parser.add_argument("--only", nargs="+", choices=sorted(LEVERS), help="these levers only")
     parser.add_argument("--out", default="runs/vae-levers", help="checkpoints (resumable)")
     parser.add_argument("--results", default="results/vae-levers")
@@ -259,6 +271,8 @@ def main() -> None:
                         help="evaluate the shipped checkpoint with test-time settings instead")
     parser.add_argument("--settings", nargs="+", choices=list(TEST_TIME),
                         help="with --test-time: these settings only")
+    parser.add_argument("--split", default="heldout", choices=("heldout", "train"),
+                        help="with --test-time: the first --shapes pairs of this split")
     parser.add_argument("--step-cost", action="store_true",
                         help="time a training step of each lever that changes the model instead")
     parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt",
@@ -280,7 +294,8 @@ def main() -> None:
         return
     if args.test_time:
         commit = git_commit()   # read now: a run takes minutes and HEAD may move meanwhile
-        rows = test_time_levers(args.vae, args.shapes, args.data, args.settings or list(TEST_TIME))
+        rows = test_time_levers(args.vae, args.shapes, args.data, args.settings or list(TEST_TIME),
+                                args.split)
         store_test_time(results / "test_time.json", rows, args.vae, commit)
         return
     json_path = results / "levers.json"

@@ -173,6 +173,7 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     (["eval-vae", "--narrow-band", "-0.03"], "must be a positive number"),
     (["eval-vae", "--narrow-band", "nan"], "must be a positive number"),
     (["eval-vae", "--encodings", "0"], "must be a positive integer"),
+    (["eval-vae", "--level", "nan"], "must be a finite number"),
     (["train-flow", "--out", "x.pt", "--steps", "-4"], "must be 0 or a positive integer"),
     (["pairs", "--n", "3", "--out", "x", "--seed", "4294967296"], "a seed must be in 0 .. 2**32 - 1"),
     (["eval-vae", "--preview", "look.jpg"], "does not end in .png"),

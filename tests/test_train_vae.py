@@ -133,8 +133,24 @@ def test_ensemble_sdf_is_the_mean_of_its_encodings_fields(trained, pairs):
         ensemble_sdf(model, pair.fine_points, pair.fine_normals, 0)
 
 
+def test_reconstruct_at_a_level_meshes_the_shifted_field(trained, pairs):
+    """level δ meshes {SDF = δ}: the zero set of SDF − δ, not the zero set itself."""
+    from dg3dlab.geometry.grid import sdf_to_mesh
+
+    model, _ = build_vae_from_checkpoint(trained.checkpoint)
+    pair = PairDataset(pairs)[0]
+    field = ensemble_sdf(model, pair.fine_points, pair.fine_normals, 1, seed=pair.index)
+    shifted = sdf_to_mesh(lambda x: field(x) - 0.01, 24)
+    at_level = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=pair.index, level=0.01)
+    np.testing.assert_allclose(at_level.vertices, shifted.vertices, atol=1e-5)
+    zero = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=pair.index)
+    assert zero.vertices.shape != at_level.vertices.shape or not np.allclose(zero.vertices,
+                                                                             at_level.vertices)
+
+
 def test_eval_vae_encodings_reach_the_evaluation_and_the_record(trained, pairs, tmp_path, monkeypatch):
-    """--encodings K is passed to every reconstruction and, with --record, kept in the command."""
+    """--encodings K and --level L are passed to every reconstruction and, with --record, kept in
+    the command."""
     import shutil
 
     import dg3dlab.evaluate as evaluate
@@ -144,13 +160,13 @@ def test_eval_vae_encodings_reach_the_evaluation_and_the_record(trained, pairs, 
     seen = []
     real = evaluate.reconstruct
     monkeypatch.setattr(evaluate, "reconstruct",
-                        lambda *a, **kw: seen.append(kw["encodings"]) or real(*a, **kw))
+                        lambda *a, **kw: seen.append((kw["encodings"], kw["level"])) or real(*a, **kw))
     assert main(["eval-vae", "--ckpt", str(ckpt), "--data", str(pairs), "--resolution", "16",
-                 "--points", "1000", "--max-shapes", "1", "--encodings", "2", "--record",
-                 "--quiet"]) == 0
-    assert seen == [2, 2]                                         # VAE(fine) and VAE(coarse)
+                 "--points", "1000", "--max-shapes", "1", "--encodings", "2", "--level", "0.002",
+                 "--record", "--quiet"]) == 0
+    assert seen == [(2, 0.002), (2, 0.002)]                       # VAE(fine) and VAE(coarse)
     record = json.loads(ckpt.with_suffix(".manifest.json").read_text())["eval"]
-    assert "--encodings 2" in record["command"] and record["n_shapes"] == 1
+    assert "--encodings 2 --level 0.002" in record["command"] and record["n_shapes"] == 1
 
 
 def test_training_leaves_denormals_alone_afterwards(trained, pairs, tmp_path):

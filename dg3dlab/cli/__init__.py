@@ -104,6 +104,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--encodings", type=arg.positive_int, default=1,
                    help="mesh the mean field of this many encodings of each shape (other random points and "
                         "FPS anchors each; a test-time ensemble at this many times the decoding cost)")
+    s.add_argument("--level", type=arg.finite_float, default=0.0,
+                   help="mesh the decoded SDF's level set at this value instead of 0 (world units; "
+                        "> 0 thickens every part, < 0 thins it)")
     s.add_argument("--preview", default=None, metavar="PNG", type=arg.png_path,
                    help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
     s.add_argument("--preview-shapes", type=arg.positive_int, default=6, help="shapes in --preview (one per family)")

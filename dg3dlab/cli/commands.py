@@ -182,7 +182,7 @@ def cmd_eval_vae(args) -> int:
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json),
                           narrow_band=args.narrow_band,
                           keep_examples=args.preview_shapes if args.preview else 0,
-                          encodings=args.encodings)
+                          encodings=args.encodings, level=args.level)
     print(json.dumps(report.as_json()) if args.json else report.table())
     if args.preview:
         from ..viz.preview import save_vae_preview
@@ -197,7 +197,8 @@ def cmd_eval_vae(args) -> int:
             "command": f"dg3dlab eval-vae --ckpt {ckpt} --resolution {args.resolution} "
                        f"--points {args.points}" + (f" --max-shapes {args.max_shapes}" if args.max_shapes else "")
                        + (f" --narrow-band {args.narrow_band}" if args.narrow_band else "")
-                       + (f" --encodings {args.encodings}" if args.encodings > 1 else ""),
+                       + (f" --encodings {args.encodings}" if args.encodings > 1 else "")
+                       + (f" --level {args.level}" if args.level else ""),
             "commit": git_commit(), **report.as_json()}})
     return 0
 
