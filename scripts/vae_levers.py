@@ -171,7 +171,8 @@ def store_test_time(path: Path, rows: list[dict], checkpoint: str, commit: str) 
     old = [{**legacy, **r} for r in stored["rows"]]
     for r in rows:
         r.update(checkpoint=checkpoint, commit=commit, machine=machine())
-    def same_as(r: dict) -> tuple:
+
+    def same_as(r: dict) -> tuple:   # a re-measured row replaces its old self
         return r["setting"], r.get("checkpoint"), r["eval"]["n_shapes"], r.get("split", "heldout")
 
     same = {same_as(r) for r in rows}
