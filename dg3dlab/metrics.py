@@ -1,6 +1,6 @@
 """Shape-comparison metrics with the conventions of the occupancy-network literature.
 
-Shapes live in the unit box [-0.5, 0.5]³ (DESIGN.md §7):
+Shapes live in the unit box [-0.5, 0.5]³ (docs/design.md §7):
 
 - Chamfer-L1 = ½ (mean d(gt→pred) + mean d(pred→gt)) on 100 k surface samples each,
   Chamfer-L2 likewise with squared distances;
@@ -21,9 +21,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from .geometry.neighbours import kdtree, nearest
-from .geometry.sampling import sample_surface
-from .geometry.sdf import MeshSDF
+from dg3dlab.geometry.neighbours import kdtree, nearest
+from dg3dlab.geometry.sampling import sample_surface
+from dg3dlab.geometry.sdf import MeshSDF
 
 DEFAULT_METRIC_POINTS = 100_000
 IOU_BOUND = 0.55
@@ -45,6 +45,7 @@ class MeshMetrics:
     tau: float
 
     def as_dict(self) -> dict[str, float]:
+        """The fields as a plain {name: value} dict."""
         return asdict(self)
 
 
@@ -140,3 +141,53 @@ def compare_meshes(pred: trimesh.Trimesh, gt: trimesh.Trimesh | None = None,
     pm = point_metrics(sp.points, sp.normals, reference.points, reference.normals, tau, reference.tree)
     inside_pred = np.asarray(MeshSDF(pred).inside(iou_points(n_points, seed + 2)), bool)
     return MeshMetrics(iou=occupancy_iou(inside_pred, reference.inside_at_iou_points), tau=tau, **pm)
+
+
+# ------------------------------------------------------------------ rows and tables shared by every evaluation
+
+
+
+
+KEYS = ("iou", "chamfer_l1", "chamfer_l2", "fscore", "fscore_02", "normal_consistency")
+LABELS = {"iou": "IoU", "chamfer_l1": "CD-L1", "chamfer_l2": "CD-L2", "fscore": "F@0.01",
+          "fscore_02": "F@0.02", "normal_consistency": "NC"}
+
+
+
+_WORST = {"iou": 0.0, "chamfer_l1": 0.5, "chamfer_l2": 0.25, "fscore": 0.0, "fscore_02": 0.0,
+          "normal_consistency": 0.0}
+
+
+
+def metric_row(pred, reference: Reference) -> dict:
+    """The KEYS of ``pred`` vs the reference shape (the worst values if ``pred`` is None: an empty
+    decode)."""
+    if pred is None:
+        return dict(_WORST)
+    m = compare_meshes(pred, reference=reference)
+    return {k: getattr(m, k) for k in KEYS}
+
+
+
+def summarise(rows: dict[str, list[dict]], families: list[str]) -> tuple[dict, dict]:
+    """Per-row means over all shapes, and per family: ({row: {key: mean}}, {family: {row: …}})."""
+    def mean(rs, mask):
+        sel = [r for r, keep in zip(rs, mask) if keep]
+        return {k: float(np.mean([r[k] for r in sel])) for k in KEYS}
+
+    summary = {name: mean(rs, [True] * len(rs)) for name, rs in rows.items()}
+    per_family = {fam: {name: mean(rs, [f == fam for f in families]) for name, rs in rows.items()}
+                  for fam in sorted(set(families))}
+    return summary, per_family
+
+
+
+def metrics_table(n_shapes: int, failures: int, rows: dict[str, dict], footer: str) -> str:
+    """A fixed-width table of the KEYS for each named row, with a count line and a footer."""
+    lines = [f"{n_shapes} held-out shapes" + (f" ({failures} empty decodes)" if failures else ""),
+             f"{'':>12s} " + " ".join(f"{LABELS[k]:>9s}" for k in KEYS)]
+    for name, row in rows.items():
+        lines.append(f"{name:>12s} " + " ".join(f"{row[k]:9.4f}" if k in row else f"{'-':>9s}"
+                                                for k in KEYS))
+    lines.append(footer)
+    return "\n".join(lines)

@@ -12,15 +12,25 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .data.samples import default_refiner_checkpoint, default_vae_checkpoint
+from dg3dlab.data.config import pair_preset
+from dg3dlab.data.pairs import generate_pairs
+from dg3dlab.data.samples import default_refiner_checkpoint, default_vae_checkpoint
+from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+from dg3dlab.refiner.model import build_refiner_from_checkpoint
+from dg3dlab.refiner.train import train_flow
+from dg3dlab.vae.config import vae_presets
+from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
 
 
 def smoke_mode() -> bool:
+    """True when ``DG3DLAB_SMOKE=1``: notebooks and demos then use the tiny smoke models."""
     return os.environ.get("DG3DLAB_SMOKE") == "1"
 
 
 @dataclass
 class Models:
+    """The models a notebook uses, their checkpoints' payloads and paths, and what they are."""
+
     vae: object
     vae_payload: dict
     vae_path: Path
@@ -31,20 +41,24 @@ class Models:
     pairs: Path | None     # the smoke pairs, when trained on the spot
 
 
-def _smoke_pairs(work: Path) -> Path:
-    from .config import pair_preset
-    from .data.pairs import generate_pairs
-
-    generate_pairs(work / "pairs", 6, seed=0, config=pair_preset("smoke"), progress=False)
-    return work / "pairs"
+def smoke_setup(folder: str | Path, progress: bool = False) -> tuple[Path, Path]:
+    """Smoke pairs and a smoke VAE trained on them, inside ``folder`` → (pair folder, VAE
+    checkpoint): 6 pairs of the ``smoke`` pair preset with data seed 0 (pairs 0–2, 4, 5 train,
+    pair 3 is the held-out one) and the ``smoke`` VAE preset, seconds on a CPU. What is already
+    there is reused."""
+    folder = Path(folder)
+    pairs, vae = folder / "pairs", folder / "vae.pt"
+    if not (pairs / "manifest.json").exists():
+        generate_pairs(pairs, 6, seed=0, config=pair_preset("smoke"), progress=progress)
+    if not vae.exists():
+        model_cfg, train_cfg = vae_presets("smoke")
+        train_vae(vae, model_cfg, train_cfg, pairs, progress=progress, preset="smoke")
+    return pairs, vae
 
 
 def load_models(with_refiner: bool = True, smoke: bool | None = None) -> Models:
     """The classroom VAE (+ refiner), or smoke ones trained now when ``smoke`` (default:
     :func:`smoke_mode`) or when a shipped checkpoint is missing (with a printed note)."""
-    from .refiner import FLOW_TRAIN_PRESETS, build_refiner_from_checkpoint, train_flow
-    from .train import build_vae_from_checkpoint, train_vae, vae_presets
-
     smoke = smoke_mode() if smoke is None else smoke
     vae_path, ref_path = default_vae_checkpoint(), default_refiner_checkpoint()
     missing = [p for p in (vae_path, ref_path if with_refiner else None) if p is not None and not p.exists()]
@@ -58,10 +72,7 @@ def load_models(with_refiner: bool = True, smoke: bool | None = None) -> Models:
     if missing and not smoke:
         print(f"note: {', '.join(map(str, missing))} missing — training tiny smoke models instead")
     work = Path(tempfile.mkdtemp(prefix="dg3dlab-smoke-"))
-    pairs = _smoke_pairs(work)
-    model_cfg, train_cfg = vae_presets("smoke")
-    vae_path = train_vae(work / "vae.pt", model_cfg, train_cfg, pairs, progress=False,
-                         preset="smoke").checkpoint
+    pairs, vae_path = smoke_setup(work)
     vae, vae_payload = build_vae_from_checkpoint(vae_path)
     refiner = ref_payload = ref_path = None
     if with_refiner:

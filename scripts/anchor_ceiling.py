@@ -16,13 +16,13 @@ import argparse
 import numpy as np
 import torch
 
-from dg3dlab.autoencoding import decode_mesh
+from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.evaluate import metric_row
-from dg3dlab.latents import encode_pairs
+from dg3dlab.metrics import metric_row
+from dg3dlab.refiner.latents import encode_pairs
 from dg3dlab.metrics import DEFAULT_METRIC_POINTS, Reference
-from dg3dlab.refine import RefineSettings
-from dg3dlab.train import build_vae_from_checkpoint
+from dg3dlab.refiner.config import RefineSettings
+from dg3dlab.vae.train import build_vae_from_checkpoint
 
 
 def main() -> None:

@@ -16,12 +16,12 @@ import time
 
 import numpy as np
 
-from dg3dlab.autoencoding import encode_surface
+from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
 from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, HIERARCHY_FROM,
                                    _crossing_corners, evaluate_grid, evaluate_grid_narrow_band)
-from dg3dlab.train import build_vae_from_checkpoint
+from dg3dlab.vae.train import build_vae_from_checkpoint
 
 
 def main() -> None:

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dg3dlab._atomic import atomic_write_text
-from dg3dlab._provenance import git_commit, machine
-from dg3dlab.autoencoding import encode_surface
+from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.core.provenance import git_commit, machine
+from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.models.attention import knn_index
-from dg3dlab.train import build_vae_from_checkpoint
+from dg3dlab.nn.attention import knn_index
+from dg3dlab.vae.train import build_vae_from_checkpoint
 
 STEP = 2e-4
 

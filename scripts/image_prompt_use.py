@@ -17,10 +17,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dg3dlab.latents import encode_pairs
-from dg3dlab.models.dit import timestep_features
-from dg3dlab.refiner import _batch, build_refiner_from_checkpoint, sample_latents
-from dg3dlab.train import build_vae_from_checkpoint
+from dg3dlab.refiner.latents import encode_pairs
+from dg3dlab.refiner.dit import timestep_features
+from dg3dlab.refiner.train import _batch
+from dg3dlab.refiner.model import build_refiner_from_checkpoint
+from dg3dlab.refiner.sampling import sample_latents
+from dg3dlab.vae.train import build_vae_from_checkpoint
 
 
 def main() -> None:

@@ -24,9 +24,9 @@ import torch
 from torch.nn.attention import SDPBackend, sdpa_kernel
 from torch.profiler import ProfilerActivity, profile
 
-import dg3dlab.models.attention as attention
-import dg3dlab.models.vae as vae_module
-from dg3dlab.bench_models import _decoder_and_latent, _dit_step_fn, _vae_step_fn
+import dg3dlab.nn.attention as attention
+import dg3dlab.vae.model as vae_module
+from dg3dlab.bench.models import _decoder_and_latent, _dit_step_fn, _vae_step_fn
 from dg3dlab.geometry.grid import evaluate_grid_narrow_band
 
 

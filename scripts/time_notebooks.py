@@ -22,8 +22,8 @@ from nbclient.exceptions import CellTimeoutError
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from dg3dlab._atomic import atomic_write_text  # noqa: E402
-from dg3dlab._provenance import git_commit, machine  # noqa: E402
+from dg3dlab.core.atomic import atomic_write_text  # noqa: E402
+from dg3dlab.core.provenance import git_commit, machine  # noqa: E402
 
 
 def main() -> int:

@@ -34,10 +34,11 @@ from pathlib import Path
 
 import torch
 
-from dg3dlab._atomic import atomic_write_text
-from dg3dlab._provenance import git_commit, machine
-from dg3dlab.evaluate import evaluate_vae
-from dg3dlab.train import build_vae_from_checkpoint, train_vae, vae_presets
+from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.core.provenance import git_commit, machine
+from dg3dlab.vae.evaluate import evaluate_vae
+from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
+from dg3dlab.vae.config import vae_presets
 
 @dataclass(frozen=True)
 class Lever:
@@ -98,7 +99,7 @@ LEVERS: dict[str, Lever] = {
     "batch-4-queries-1024": Lever("4 shapes a batch and 1 024 SDF queries a shape, steps / 0.38 "
                                   "(its measured step cost): the same wall time",
                                   {"batch_size": 4, "n_sdf_queries": 1024}, steps_share=1 / 0.38),
-    # Session 18: the plain k-nearest decoder's field jumps where a query's 16 nearest tokens
+    # The plain k-nearest decoder's field jumps where a query's 16 nearest tokens
     # change (6e-4 on average at the shipped VAE's surfaces); the window makes it continuous.
     # Its step cost: 0.95× batch 4's (one alternation, another job running), so batch 4's share.
     "batch-4-window": Lever("4 shapes a batch and the windowed local decoder (a continuous field), "
@@ -126,7 +127,7 @@ def run_lever(name: str, lever: Lever, budget: int, shapes: int, data: str, out:
 
 # name → VAEConfig overrides applied to a trained model at evaluation only; "encodings" and
 # "level" are evaluate_vae's: mesh the mean field of that many encodings
-# (dg3dlab.autoencoding.ensemble_sdf); mesh the level set SDF = level instead of the zero set
+# (dg3dlab.vae.autoencoding.ensemble_sdf); mesh the level set SDF = level instead of the zero set
 TEST_TIME: dict[str, dict] = {
     "as trained (4 096 points, 256 tokens)": {},
     "8 192 encoder points": {"n_points": 8192},
@@ -192,8 +193,8 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
     ``steps_share`` rests on."""
     from statistics import median
 
-    from dg3dlab.bench_models import _vae_step_fn
-    from dg3dlab.hardware import retain_freed_memory
+    from dg3dlab.bench.models import _vae_step_fn
+    from dg3dlab.core.hardware import retain_freed_memory
 
     retain_freed_memory()                # as training does
     torch.set_flush_denormal(True)
@@ -285,7 +286,7 @@ def main() -> None:
         costs = step_costs()
         for name, sec in costs.items():
             print(f"{name}: {sec:.3f} s a step, {sec / costs['baseline']:.2f}× the recipe's")
-        # every run is kept: on this VM a step's cost drifts by ±10 % within minutes
+        # every run is kept: on a shared 2-core machine a step's cost drifts by ±10 % within minutes
         cost_path = results / "step_cost.json"
         stored = read_json(cost_path, {"runs": []})
         stored = {"command": "python scripts/vae_levers.py --step-cost", "runs": stored["runs"] + [

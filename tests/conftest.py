@@ -16,7 +16,7 @@ def _write(path: Path, data: bytes | str) -> Path:
 
 @pytest.fixture(scope="session")
 def bad_meshes(tmp_path_factory) -> dict[str, tuple[Path, str]]:
-    """name → (path, name of the expected error class in dg3dlab.errors)."""
+    """name → (path, name of the expected error class in dg3dlab.core.errors)."""
     d = tmp_path_factory.mktemp("bad")
     box = trimesh.creation.box()
     ply_bytes = trimesh.exchange.ply.export_ply(box, encoding="binary")
@@ -86,7 +86,7 @@ def awkward_valid_meshes(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="session")
 def smoke_pairs(tmp_path_factory) -> Path:
     """Six smoke-preset pairs (4 train / 2 held-out or so), made once per test session."""
-    from dg3dlab.config import pair_preset
+    from dg3dlab.data.config import pair_preset
     from dg3dlab.data.pairs import generate_pairs
 
     root = tmp_path_factory.mktemp("smoke_pairs")
@@ -99,7 +99,8 @@ def smoke_vae(smoke_pairs, tmp_path_factory):
     """(model, checkpoint path) of a smoke VAE trained 12 steps on ``smoke_pairs``."""
     from dataclasses import replace
 
-    from dg3dlab.train import build_vae_from_checkpoint, train_vae, vae_presets
+    from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
+    from dg3dlab.vae.config import vae_presets
 
     model_cfg, train_cfg = vae_presets("smoke")
     train_cfg = replace(train_cfg, steps=12, eval_every=6, checkpoint_every=6)

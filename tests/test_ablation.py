@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.ablation import ABLATION_PRESETS, PAPER_FID, ROWS, run_ablation
-from dg3dlab.autoencoding import decode_mesh, encode_surface
+from dg3dlab.experiments.ablation import ABLATION_PRESETS, PAPER_FID, ROWS, run_ablation
+from dg3dlab.vae.autoencoding import decode_mesh, encode_surface
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.evaluate import KEYS
+from dg3dlab.metrics import KEYS
 from dg3dlab.metrics import compare_meshes
-from dg3dlab.refine import RefineSettings
+from dg3dlab.refiner.config import RefineSettings
 
 CFG = ABLATION_PRESETS["smoke"]
 
@@ -55,7 +55,7 @@ def test_every_row_field_and_value(smoke_suite):
 def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
     """coarse = the coarse meshes' own metrics; no-train = VAE(coarse), since the untrained
     DiT's zero-initialised output makes the flow the identity."""
-    from dg3dlab.train import build_vae_from_checkpoint
+    from dg3dlab.vae.train import build_vae_from_checkpoint
 
     vae, _ = build_vae_from_checkpoint(smoke_suite / "setup" / "vae.pt")
     pair = PairDataset(smoke_suite / "setup" / "pairs", "heldout")[0]
@@ -113,8 +113,8 @@ def test_interrupted_suite_resumes_to_the_same_table(smoke_pairs, smoke_vae, tmp
 
 def test_seed_free_rows_do_not_depend_on_the_seed(smoke_pairs, smoke_vae, tmp_path):
     """Why coarse and no-train run once: computed for two seeds, their metrics are equal."""
-    from dg3dlab.ablation import SEED_FREE_ROWS, HeldOutSet, run_row
-    from dg3dlab.frechet import feature_extractor
+    from dg3dlab.experiments.ablation import SEED_FREE_ROWS, HeldOutSet, run_row
+    from dg3dlab.experiments.frechet import feature_extractor
 
     vae, _ = smoke_vae
     held = HeldOutSet(smoke_pairs, CFG, feature_extractor("hog", None, "cpu"))
@@ -147,7 +147,7 @@ def test_two_workers_give_the_serial_table(smoke_pairs, smoke_vae, tmp_path):
 
 def test_a_failing_job_in_a_worker_is_reported_as_in_one_process(smoke_pairs, smoke_vae, tmp_path):
     """An error in a worker process reaches the caller as itself (the CLI prints it in one line)."""
-    from dg3dlab.errors import CheckpointError
+    from dg3dlab.core.errors import CheckpointError
 
     vae, _ = smoke_vae
     stale = tmp_path / "runs" / "full-s0" / "refiner.state.pt"   # a broken training state
@@ -165,7 +165,7 @@ def test_a_result_stored_before_a_config_field_existed_is_reused_at_its_default(
     import json
     from dataclasses import asdict, replace
 
-    from dg3dlab.ablation import AblationConfig, _stored
+    from dg3dlab.experiments.ablation import AblationConfig, _stored
 
     cfg = AblationConfig()
     old_config = {k: v for k, v in asdict(cfg).items()

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from dg3dlab import errors
-from dg3dlab.checkpoint import load_checkpoint, save_checkpoint
+from dg3dlab.core import errors
+from dg3dlab.core.checkpoint import load_checkpoint, save_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.geometry.io import load_mesh, signed_volume
-from dg3dlab.refiner import FLOW_TRAIN_PRESETS, train_flow
+from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+from dg3dlab.refiner.train import train_flow
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,9 @@ import platform
 import pytest
 import torch
 
-from dg3dlab.bench import TARGETS, BenchRow, format_summary
-from dg3dlab.bench_models import count_flops, matmul_peak
+from dg3dlab.bench.suite import TARGETS, format_summary
+from dg3dlab.bench.common import BenchRow
+from dg3dlab.bench.models import count_flops, matmul_peak
 
 
 def test_flop_counter_counts_a_matmul_and_a_linear_exactly():
@@ -55,7 +56,7 @@ def test_decoder_flops_per_query_match_the_closed_form():
     logits and read over all M tokens, the anchors read with them as 3 more value channels per
     head), its MLP and the SDF head; per
     chunk, the tokens' key and value projections."""
-    from dg3dlab.models.vae import build_vae
+    from dg3dlab.vae.model import build_vae
 
     model = build_vae("classroom").eval()
     cfg = model.config
@@ -70,7 +71,7 @@ def test_decoder_flops_per_query_match_the_closed_form():
 
 
 def test_markdown_tables_come_from_the_result():
-    from dg3dlab.bench import format_markdown
+    from dg3dlab.bench.suite import format_markdown
 
     row = BenchRow("nn 2048 into 20480", 0.004, "torch.cdist", 0.4, 2048)
     result = {"rows": [row.as_dict()], "matmul_peak_flops": {"fp32": 1.2e11, "bf16": 1.2e9},
@@ -89,7 +90,7 @@ def test_markdown_tables_come_from_the_result():
 def test_allocator_baseline_really_runs_with_glibc_defaults():
     """The bench's "glibc's default allocator" row is timed in a process that left malloc alone,
     its other side in one that retained freed memory."""
-    from dg3dlab.bench_models import time_in_fresh_process
+    from dg3dlab.bench.models import time_in_fresh_process
 
     baseline = time_in_fresh_process("band", 8, 1, default_malloc=True)
     kept = time_in_fresh_process("band", 8, 1, default_malloc=False)
@@ -101,7 +102,7 @@ def test_plot_gives_each_bar_its_own_label(tmp_path, monkeypatch):
     """One name timed against two baselines gets two labelled bars, not two bars on one label."""
     import matplotlib.axes
 
-    from dg3dlab.bench import plot_bench
+    from dg3dlab.bench.suite import plot_bench
 
     rows = [BenchRow("nn 2048 into 20480", 0.004, "torch.cdist", 0.4, 2048).as_dict(),
             BenchRow("nn 2048 into 20480", 0.004, "cKDTree", 0.01, 2048).as_dict(),

@@ -98,7 +98,7 @@ def test_system_deps_script_is_a_no_op_when_nothing_is_missing():
 
 def test_manifest_commit_is_read_when_a_command_starts(monkeypatch):
     """A run that outlives a commit records the commit it started from (cached at start)."""
-    from dg3dlab import _provenance
+    from dg3dlab.core import provenance as _provenance
 
     _provenance.git_commit.cache_clear()
     calls = []
@@ -120,7 +120,7 @@ def test_train_vae_refuses_a_non_positive_learning_rate(capsys):
 def test_train_vae_batch_size_overrides_the_preset(smoke_pairs, tmp_path):
     """--batch-size N trains on N shapes a step: recorded in the checkpoint's training config
     and in the manifest (the smoke preset's own is 4)."""
-    from dg3dlab.checkpoint import load_checkpoint
+    from dg3dlab.core.checkpoint import load_checkpoint
 
     out = tmp_path / "vae.pt"
     code = main(["train-vae", "--preset", "smoke", "--steps", "2", "--batch-size", "2",
@@ -134,7 +134,7 @@ def test_train_vae_batch_size_overrides_the_preset(smoke_pairs, tmp_path):
 def test_train_vae_decoder_window_needs_a_local_decoder(smoke_pairs, tmp_path, capsys):
     """--decoder-window on the smoke preset (a global decoder) is one line and exit 2, before any
     training; on a local preset it sets VAEConfig.decoder_window."""
-    from dg3dlab.train import vae_presets
+    from dg3dlab.vae.config import vae_presets
 
     code = main(["train-vae", "--preset", "smoke", "--steps", "2", "--decoder-window",
                  "--data", str(smoke_pairs), "--out", str(tmp_path / "vae.pt"), "--quiet"])
@@ -247,3 +247,65 @@ def test_a_refusing_file_system_gives_one_line(monkeypatch, capsys):
     assert main(["info"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["dg3dlab: error: No space left on device: /data/out.ply"]
+
+
+def test_every_option_and_positional_has_help():
+    """`dg3dlab COMMAND --help` explains every argument: each sub-command, option and positional
+    of the whole parser has a non-empty help text (argparse's own -h aside)."""
+    import argparse
+
+    from dg3dlab.cli import build_parser
+
+    def walk(parser, where):
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            name = "/".join(action.option_strings) or action.dest
+            if isinstance(action, argparse._SubParsersAction):
+                helps = {a.dest: a.help for a in action._choices_actions}
+                for command, sub in action.choices.items():
+                    yield f"{where} {command}", helps.get(command)
+                    yield from walk(sub, f"{where} {command}")
+            else:
+                yield f"{where} {name}", action.help
+
+    seen = dict(walk(build_parser(), "dg3dlab"))
+    assert len(seen) > 100 and "dg3dlab eval-flow --quiet" in seen and "dg3dlab compare pred" in seen
+    missing = sorted(k for k, text in seen.items() if not (text and text.strip()))
+    assert not missing, f"arguments without help: {missing}"
+
+
+def test_preset_choices_come_from_the_preset_tables():
+    """Each --preset offers exactly the presets its tables define (a new preset needs no CLI edit)."""
+    import argparse
+
+    from dg3dlab.cli import build_parser
+    from dg3dlab.data.config import PAIR_PRESETS
+    from dg3dlab.experiments.ablation import ABLATION_PRESETS
+    from dg3dlab.refiner.config import DIT_PRESETS, FLOW_TRAIN_PRESETS
+    from dg3dlab.vae.config import VAE_PRESETS, VAE_TRAIN_PRESETS
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    expected = {"pairs": set(PAIR_PRESETS), "curation-table": set(PAIR_PRESETS),
+                "train-vae": set(VAE_TRAIN_PRESETS) & set(VAE_PRESETS),
+                "train-flow": set(FLOW_TRAIN_PRESETS) & set(DIT_PRESETS),
+                "ablate": set(ABLATION_PRESETS)}
+    found = {name: set(a.choices) for name, parser in sub.choices.items() for a in parser._actions
+             if "--preset" in a.option_strings}
+    assert found == expected
+
+
+def test_recorded_command_is_the_command_line_or_its_canonical_form():
+    """Manifests keep `dg3dlab` + the arguments as given (shell-quoted); eval-vae's record keeps
+    its canonical form: the checkpoint and grid always, the other options when they are set."""
+    from argparse import Namespace
+
+    from dg3dlab.cli.records import recorded_command
+
+    args = Namespace(command="train-vae", argv=["train-vae", "--out", "a b/v.pt", "--steps", "2"])
+    assert recorded_command(args) == "dg3dlab train-vae --out 'a b/v.pt' --steps 2"
+    args = Namespace(command="eval-vae", argv=["eval-vae", "--quiet"])
+    canonical = recorded_command(args, {"--ckpt": "v.pt", "--resolution": 64, "--points": 100000,
+                                        "--max-shapes": None, "--narrow-band": 0.03,
+                                        "--encodings": None, "--level": 0.0})
+    assert canonical == "dg3dlab eval-vae --ckpt v.pt --resolution 64 --points 100000 --narrow-band 0.03"

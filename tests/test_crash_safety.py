@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dg3dlab.checkpoint import load_checkpoint
+from dg3dlab.core.checkpoint import load_checkpoint
 
 CLI = [sys.executable, "-m", "dg3dlab.cli"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dg3dlab.config import pair_preset
+from dg3dlab.data.config import pair_preset
 from dg3dlab.data.degrade import (DEGRADATIONS, SparseViewParams, carve, degrade,
                                   degradation_params, depth_map, sdf_on_cells)
 from dg3dlab.data.pairs import make_fine, pair_seed

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.checkpoint import load_checkpoint
-from dg3dlab.distributed import batch_shard, global_size, keep_local, randn_local, spawn_local
+from dg3dlab.core.checkpoint import load_checkpoint
+from dg3dlab.core.distributed import batch_shard, global_size, keep_local, randn_local, spawn_local
 
 
 def test_shards_of_a_global_draw_are_its_rows():

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.errors import CheckpointError
-from dg3dlab.flow import euler
-from dg3dlab.models.dit import DiT, build_dit, timestep_features
+from dg3dlab.core.errors import CheckpointError
+from dg3dlab.refiner.flow import euler
+from dg3dlab.refiner.dit import build_dit, timestep_features
 from dg3dlab.geometry.render import Camera, front_camera
-from dg3dlab.models.image_encoder import (DinoV2Encoder, PatchImageEncoder, load_dinov2,
-                                          project_to_image)
+from dg3dlab.refiner.image_encoder import (DinoV2Encoder, PatchImageEncoder, load_dinov2,
+                                           project_to_image)
 
 
 @pytest.fixture()

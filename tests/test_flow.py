@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.flow import (NoiseSchedule, Trajectory, euler, flow_matching_loss, guided, heun,
-                          interpolate)
+from dg3dlab.refiner.flow import (NoiseSchedule, Trajectory, euler, flow_matching_loss, guided,
+                                  heun, interpolate)
 
 
 def test_interpolate_matches_hand_computed_values():

@@ -3,10 +3,11 @@ import pytest
 import torch
 import trimesh
 
-from dg3dlab.errors import CheckpointError
-from dg3dlab.frechet import (HOGFeatures, MultiViewFeatures, feature_extractor, frechet_distance,
-                             frechet_distance_of_features, gaussian_of, multiview_fd, render_views)
-from dg3dlab.models.inception import InceptionV3Features, load_inception
+from dg3dlab.core.errors import CheckpointError
+from dg3dlab.experiments.frechet import (HOGFeatures, MultiViewFeatures, feature_extractor,
+                                         frechet_distance, frechet_distance_of_features,
+                                         gaussian_of, multiview_fd, render_views)
+from dg3dlab.experiments.inception import InceptionV3Features, load_inception
 
 
 def test_frechet_distance_closed_forms():

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from dg3dlab.geometry.grid import EmptySurfaceError, evaluate_grid, grid_points, marching_cubes, sdf_to_mesh
+from dg3dlab.geometry.grid import (EmptySurfaceError, evaluate_grid, grid_points, marching_cubes,
+                                   sdf_to_mesh)
 
 
 def sphere(p):

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from dg3dlab import hardware
+from dg3dlab.core import hardware
 
 
 @pytest.mark.parametrize("flags, machine, native", [
@@ -45,7 +45,8 @@ def test_this_machine_reads_its_flags():
 def test_training_records_its_precision(smoke_pairs, tmp_path, monkeypatch):
     from dataclasses import replace
 
-    from dg3dlab.train import train_vae, vae_presets
+    from dg3dlab.vae.train import train_vae
+    from dg3dlab.vae.config import vae_presets
 
     monkeypatch.setenv("DG3DLAB_BF16", "0")
     model_cfg, train_cfg = vae_presets("smoke")
@@ -61,7 +62,7 @@ _GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 # and free a 16 MiB block the size of a few decoder activations; report where it lived.
 _BLOCK_FATE = """
 import ctypes
-from dg3dlab.hardware import retain_freed_memory
+from dg3dlab.core.hardware import retain_freed_memory
 class MallInfo2(ctypes.Structure):
     _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks",
                 "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
@@ -100,7 +101,7 @@ def test_a_freed_large_block_stays_with_the_process_for_reuse():
 
 @pytest.mark.skipif(not _GLIBC, reason="mallopt is glibc's")
 def test_a_users_own_malloc_settings_are_left_alone():
-    code = "from dg3dlab.hardware import retain_freed_memory; print(retain_freed_memory())"
+    code = "from dg3dlab.core.hardware import retain_freed_memory; print(retain_freed_memory())"
     assert _fresh(code, MALLOC_TRIM_THRESHOLD_="1048576") == ["False"]
     assert _fresh(code) == ["True"]
 

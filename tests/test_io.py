@@ -2,9 +2,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from dg3dlab import errors
-from dg3dlab.geometry.io import (Normalization, load_mesh, normalize_mesh, save_mesh,
-                                 validate_mesh)
+from dg3dlab.core import errors
+from dg3dlab.geometry.io import Normalization, load_mesh, normalize_mesh, save_mesh, validate_mesh
 
 
 def test_every_bad_input_has_its_own_error(bad_meshes):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from dg3dlab.geometry.sampling import morton_order
-from dg3dlab.matching import (STRATEGIES, match_tokens, nearest_neighbour_queries,
-                              optimal_assignment, sorted_pairing, token_distance)
+from dg3dlab.refiner.matching import (STRATEGIES, match_tokens, nearest_neighbour_queries,
+                                      optimal_assignment, sorted_pairing, token_distance)
 
 
 def _clouds(seed=0, n=3000):

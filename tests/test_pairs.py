@@ -4,11 +4,11 @@ import os
 import numpy as np
 import pytest
 
-from dg3dlab.config import pair_preset
+from dg3dlab.data.config import pair_preset
 from dg3dlab.data.pairs import (PairDataset, generate_pairs, load_pair, make_pair, pair_path,
                                 pair_split, save_pair)
 from dg3dlab.data.shapes import FAMILIES
-from dg3dlab.errors import DataError
+from dg3dlab.core.errors import DataError
 
 SMOKE = pair_preset("smoke")
 
@@ -134,12 +134,12 @@ def test_a_smaller_request_never_shrinks_a_pair_folder(tmp_path, monkeypatch):
     """The lecture preset (fewer pairs) once rewrote the classroom folder's manifest to its own n,
     silently halving a later classroom run's training set. Now the folder keeps its n, and a run
     reads its first n pairs through ``limit``."""
-    from dg3dlab.cli.commands import _pairs_for
+    from dg3dlab.data.resolve import pair_folder
 
     monkeypatch.chdir(tmp_path)
-    root = _pairs_for("smoke", 6, 0, None, 1, True)
+    root = pair_folder("smoke", 6, 0, None, 1, True)
     assert json.loads((root / "manifest.json").read_text())["n"] == 6
-    again = _pairs_for("smoke", 4, 0, None, 1, True)
+    again = pair_folder("smoke", 4, 0, None, 1, True)
     assert again == root and json.loads((root / "manifest.json").read_text())["n"] == 6
     every = PairDataset(root, "train").indices
     first4 = PairDataset(root, "train", limit=4).indices

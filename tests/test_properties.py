@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 from dg3dlab.geometry.io import normalize_mesh, orient_outward, signed_volume
 from dg3dlab.geometry.sampling import sample_surface
-from dg3dlab.matching import match_tokens, nearest_neighbour_queries, optimal_assignment
+from dg3dlab.refiner.matching import match_tokens, nearest_neighbour_queries, optimal_assignment
 
 coords = st.floats(-1e3, 1e3, allow_nan=False, allow_subnormal=False, width=32)
 

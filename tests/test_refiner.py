@@ -7,14 +7,19 @@ import pytest
 import torch
 import trimesh
 
-from dg3dlab.checkpoint import load_checkpoint
+from dg3dlab.core.checkpoint import load_checkpoint
 from dg3dlab.cli import main
-from dg3dlab.errors import CheckpointError
-from dg3dlab.latents import cache_path, encode_pairs
-from dg3dlab.refine import RefineSettings, evaluate_flow, refine_mesh
-from dg3dlab.refiner import (FLOW_TRAIN_PRESETS, VARIANTS, build_refiner_from_checkpoint,
-                             train_flow, variant_config)
-from dg3dlab.train import build_vae_from_checkpoint, state_path, train_vae, vae_presets
+from dg3dlab.core.errors import CheckpointError
+from dg3dlab.refiner.latents import encode_pairs
+from dg3dlab.refiner.config import RefineSettings
+from dg3dlab.refiner.evaluate import evaluate_flow
+from dg3dlab.pipeline import refine_mesh
+from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS, VARIANTS, variant_config
+from dg3dlab.refiner.model import build_refiner_from_checkpoint
+from dg3dlab.refiner.train import train_flow
+from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
+from dg3dlab.core.training import state_path
+from dg3dlab.vae.config import vae_presets
 
 CFG = replace(FLOW_TRAIN_PRESETS["smoke"], steps=8, eval_every=4, checkpoint_every=4)
 
@@ -175,7 +180,7 @@ def test_refine_cli_round_trip_and_bad_input(flow, smoke_vae, tmp_path, capsys):
 
 
 def test_train_flow_and_eval_flow_cli(smoke_vae, smoke_pairs, tmp_path, capsys):
-    """The commands the issue promises: train-flow writes a checkpoint + manifest; eval-flow --json
+    """The stage-2 commands: train-flow writes a checkpoint + manifest; eval-flow --json
     prints one object with n_shapes, refined, coarse and vae_coarse."""
     import json
 
@@ -241,9 +246,9 @@ def test_pixel_aligned_prompt_reads_the_image_where_each_token_sits():
     """Token features come from where the token's anchor projects: repainting the picture around
     one anchor changes that token's features and not those of a token across the frame."""
     from dg3dlab.geometry.render import front_camera
-    from dg3dlab.models.dit import DIT_PRESETS
-    from dg3dlab.models.image_encoder import project_to_image
-    from dg3dlab.refiner import Refiner
+    from dg3dlab.refiner.config import DIT_PRESETS
+    from dg3dlab.refiner.image_encoder import project_to_image
+    from dg3dlab.refiner.model import Refiner
 
     torch.manual_seed(0)
     refiner = Refiner(DIT_PRESETS["smoke"], image=True, image_size=64, pixel_aligned=True)
@@ -272,9 +277,11 @@ def test_anchor_transport_states_and_a_constant_velocity_moves_the_anchors_by_it
     """State = (z·s, offset·a); the training target carries fine − coarse query point; with the
     output layer's weights zero the velocity is its bias b, so K Euler steps move the anchors by
     exactly b / a (the integral of a constant over t ∈ [0, 1])."""
-    from dg3dlab.latents import LatentPairs
-    from dg3dlab.models.dit import DIT_PRESETS
-    from dg3dlab.refiner import Refiner, _batch, sample_latents, set_scales
+    from dg3dlab.refiner.latents import LatentPairs
+    from dg3dlab.refiner.config import DIT_PRESETS
+    from dg3dlab.refiner.model import Refiner
+    from dg3dlab.refiner.train import _batch, set_scales
+    from dg3dlab.refiner.sampling import sample_latents
 
     torch.manual_seed(0)
     refiner = Refiner(DIT_PRESETS["smoke"], image=False, transport_anchors=True)

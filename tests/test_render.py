@@ -267,7 +267,7 @@ def test_vae_preview_captions_each_panel_with_its_own_distance(tmp_path, monkeyp
         seen["axes"], seen["rows"] = axes, row_labels
         return real_save_grid(fig, axes, row_labels, title, picture)
 
-    monkeypatch.setattr(demo, "_save_grid", keep_axes)
+    monkeypatch.setattr(preview, "_save_grid", keep_axes)
     out = preview.save_vae_preview(report, tmp_path / "look.png")
     assert out.stat().st_size > 0
     column = seen["axes"][:, 0]

@@ -5,7 +5,7 @@ import pytest
 
 from dg3dlab.cli import main
 from dg3dlab.data.samples import SAMPLES_ENV, export_samples, list_samples, samples_dir
-from dg3dlab.errors import DataError
+from dg3dlab.core.errors import DataError
 from dg3dlab.geometry.io import load_mesh
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dg3dlab.toy import ToyConfig, curve_distance, sample_pairs, train_toy
+from dg3dlab.refiner.toy import ToyConfig, curve_distance, sample_pairs, train_toy
 
 CFG = ToyConfig(steps=400, hidden=64)
 

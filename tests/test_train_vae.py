@@ -5,14 +5,15 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.autoencoding import decode_token_subset, encode_surface, ensemble_sdf, reconstruct
-from dg3dlab.checkpoint import load_checkpoint
+from dg3dlab.vae.autoencoding import decode_token_subset, encode_surface, ensemble_sdf, reconstruct
+from dg3dlab.core.checkpoint import load_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.errors import CheckpointError
+from dg3dlab.core.errors import CheckpointError
 from dg3dlab.geometry.grid import EmptySurfaceError
-from dg3dlab.train import (WeightEMA, build_vae_from_checkpoint, lr_factor, state_path, train_vae,
-                           vae_presets)
+from dg3dlab.core.training import WeightEMA, lr_factor, state_path
+from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
+from dg3dlab.vae.config import vae_presets
 
 MODEL, TRAIN = vae_presets("smoke")
 TRAIN = replace(TRAIN, steps=12, eval_every=6, checkpoint_every=6)
@@ -153,7 +154,7 @@ def test_eval_vae_encodings_reach_the_evaluation_and_the_record(trained, pairs, 
     the command."""
     import shutil
 
-    import dg3dlab.evaluate as evaluate
+    import dg3dlab.vae.evaluate as evaluate
 
     ckpt = tmp_path / "vae.pt"
     shutil.copy(trained.checkpoint, ckpt)
@@ -197,7 +198,7 @@ def test_init_warm_starts_from_a_checkpoint(trained, pairs, tmp_path):
 def test_eval_vae_preview_draws_one_shape_per_family(trained, pairs, tmp_path, capsys):
     from PIL import Image
 
-    from dg3dlab.evaluate import evaluate_vae
+    from dg3dlab.vae.evaluate import evaluate_vae
 
     model, _ = build_vae_from_checkpoint(trained.checkpoint)
     report = evaluate_vae(model, pairs, resolution=24, n_points=2000, progress=False, keep_examples=3)
@@ -216,7 +217,7 @@ def test_eval_vae_preview_draws_one_shape_per_family(trained, pairs, tmp_path, c
 
 
 def test_sharp_share_draws_near_queries_from_the_tightest_sigma(pairs):
-    from dg3dlab.train import VAETrainingData
+    from dg3dlab.vae.train import VAETrainingData
 
     dataset = PairDataset(pairs, "train")
     data = VAETrainingData(dataset)

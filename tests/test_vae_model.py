@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.models.attention import Attention, CrossAttentionBlock, SelfAttentionBlock
-from dg3dlab.models.embedding import FourierEmbedding
-from dg3dlab.models.vae import (VAE_PRESETS, Encoded, VecSetVAE, build_vae, count_parameters)
+from dg3dlab.nn.attention import Attention, CrossAttentionBlock, SelfAttentionBlock
+from dg3dlab.nn.embedding import FourierEmbedding
+from dg3dlab.vae.config import VAE_PRESETS
+from dg3dlab.vae.model import Encoded, VecSetVAE, build_vae, count_parameters
 
 
 def sphere_cloud(n: int, radius: float = 0.3, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -240,7 +241,7 @@ def test_smoke_vae_overfits_a_sphere():
 
 def test_local_decoder_reads_only_the_k_nearest_tokens():
     """A token outside a query's k nearest anchors cannot change that query's output."""
-    from dg3dlab.models.attention import LocalCrossAttentionBlock
+    from dg3dlab.nn.attention import LocalCrossAttentionBlock
 
     torch.manual_seed(0)
     block = LocalCrossAttentionBlock(width=16, heads=2, neighbours=4).eval()
@@ -282,7 +283,7 @@ def test_local_vae_needs_anchors_and_uses_them(batch, window):
 def test_windowed_local_attention_is_continuous_where_the_nearest_set_changes():
     """Plain k-nearest attention jumps where a query's k nearest anchors change; with the window
     a token leaves with weight 0, so a 1e-4 step changes the output by O(1e-4) there too."""
-    from dg3dlab.models.attention import LocalCrossAttentionBlock, knn_index
+    from dg3dlab.nn.attention import LocalCrossAttentionBlock, knn_index
 
     torch.manual_seed(2)
     anchors = torch.rand(1, 40, 3) - 0.5
@@ -317,7 +318,7 @@ def test_windowed_local_attention_is_continuous_where_the_nearest_set_changes():
 def test_local_attention_equals_the_masked_reference(window):
     """attend (gather k logits, scatter k weights) = SDPA over all M with the k-NN mask, in
     outputs and in gradients; the CPU k-d tree neighbours = brute-force cdist + topk."""
-    from dg3dlab.models.attention import LocalCrossAttentionBlock, knn_index
+    from dg3dlab.nn.attention import LocalCrossAttentionBlock, knn_index
 
     torch.manual_seed(1)
     block = LocalCrossAttentionBlock(width=32, heads=4, neighbours=6, window=window)

@@ -9,16 +9,36 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import argtypes as arg
-from .commands import (cmd_pairs, cmd_degrade, cmd_compare, cmd_curation_table, cmd_samples,
-                       cmd_demo, cmd_train_vae, cmd_eval_vae, cmd_train_flow, cmd_eval_flow,
-                       cmd_ablate, cmd_refine, cmd_bench, cmd_info)
+from dg3dlab.cli import argtypes as arg
+from dg3dlab.cli.commands import (cmd_pairs, cmd_degrade, cmd_compare, cmd_curation_table,
+                                  cmd_samples, cmd_demo, cmd_train_vae, cmd_eval_vae,
+                                  cmd_train_flow, cmd_eval_flow, cmd_ablate, cmd_refine, cmd_bench,
+                                  cmd_info)
+from dg3dlab.core.distributed import teardown
+from dg3dlab.core.errors import Dg3dError
+from dg3dlab.core.hardware import retain_freed_memory
+from dg3dlab.core.provenance import git_commit
+from dg3dlab.data.config import PAIR_PRESETS
+from dg3dlab.data.degrade import DEFAULT_DEGRADATION, DEGRADATIONS
+from dg3dlab.experiments.ablation import ABLATION_PRESETS
+from dg3dlab.geometry.grid import EmptySurfaceError
+from dg3dlab.refiner.config import DIT_PRESETS, FLOW_TRAIN_PRESETS, VARIANTS
+from dg3dlab.refiner.flow import SAMPLERS
+from dg3dlab.vae.config import VAE_PRESETS, VAE_TRAIN_PRESETS
+
+# The --preset choices, from the preset tables: a preset needs an entry in every table it reads.
+PAIR_PRESET_NAMES = tuple(PAIR_PRESETS)
+VAE_PRESET_NAMES = tuple(n for n in VAE_TRAIN_PRESETS if n in VAE_PRESETS)
+FLOW_PRESET_NAMES = tuple(n for n in FLOW_TRAIN_PRESETS if n in DIT_PRESETS)   # also the DiT preset
+ABLATION_PRESET_NAMES = tuple(ABLATION_PRESETS)
+
+# Commands whose manifest records the commit they started from (read at once, cached).
+RECORDS_COMMIT_AT_START = ("train-vae", "train-flow", "ablate", "pairs")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ..config import PRESET_NAMES
-    from ..data.degrade import DEFAULT_DEGRADATION, DEGRADATIONS
-
+    """The ``dg3dlab`` argument parser: one sub-parser per command, each option with its help and
+    its type check (``argtypes``), each command's ``func`` the ``cmd_*`` that runs it."""
     p = argparse.ArgumentParser(prog="dg3dlab", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -29,48 +49,60 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
                    help=f"degradation (default: {DEFAULT_DEGRADATION})")
     s.add_argument("--workers", type=arg.positive_int, default=1, help="processes")
-    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
+    s.add_argument("--preset", choices=PAIR_PRESET_NAMES, default="classroom",
+                   help="pair preset: sample counts and mesh resolutions (default: classroom)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_pairs)
 
     s = sub.add_parser("degrade", help="make a coarse version of any mesh file")
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")
     s.add_argument("-o", "--output", required=True, type=arg.output_file, help="output mesh (format from extension)")
-    s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION)
-    s.add_argument("--seed", type=arg.seed, default=0)
-    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000)
+    s.add_argument("--method", choices=sorted(DEGRADATIONS), default=DEFAULT_DEGRADATION,
+                   help=f"degradation (default: {DEFAULT_DEGRADATION})")
+    s.add_argument("--seed", type=arg.seed, default=0, help="seed of the degradation's random choices")
+    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000,
+                   help="refuse an input with more faces than this (default: 2000000)")
     s.set_defaults(func=cmd_degrade)
 
     s = sub.add_parser("compare", help="Chamfer, F-score, normal consistency, IoU of two meshes")
-    s.add_argument("pred")
-    s.add_argument("gt")
-    s.add_argument("--points", type=arg.positive_int, default=100_000)
-    s.add_argument("--tau", type=arg.positive_float, default=0.01)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("pred", help="mesh to measure (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("gt", help="reference mesh (OBJ/PLY/STL/OFF/GLB)")
+    s.add_argument("--points", type=arg.positive_int, default=100_000,
+                   help="surface and volume samples per metric (default: 100000)")
+    s.add_argument("--tau", type=arg.positive_float, default=0.01,
+                   help="F-score distance threshold, in the meshes' units (default: 0.01)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("curation-table",
                        help="coarse-vs-fine metrics per degradation × family (markdown + JSON)")
-    s.add_argument("--per-family", type=arg.positive_int, default=3)
-    s.add_argument("--seed", type=arg.seed, default=0)
-    s.add_argument("--preset", choices=PRESET_NAMES, default="classroom")
-    s.add_argument("--points", type=arg.positive_int, default=100_000)
-    s.add_argument("--out", required=True, type=arg.output_dir)
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--per-family", type=arg.positive_int, default=3,
+                   help="shapes averaged per family (default: 3)")
+    s.add_argument("--seed", type=arg.seed, default=0, help="dataset seed (fixes the shapes)")
+    s.add_argument("--preset", choices=PAIR_PRESET_NAMES, default="classroom",
+                   help="pair preset the shapes are made with (default: classroom)")
+    s.add_argument("--points", type=arg.positive_int, default=100_000,
+                   help="surface and volume samples per metric (default: 100000)")
+    s.add_argument("--out", required=True, type=arg.output_dir,
+                   help="output folder for the table (markdown + JSON)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_curation_table)
 
     s = sub.add_parser("samples", help="regenerate data_samples/ (one pair per family)")
-    s.add_argument("--out", default="data_samples", type=arg.output_dir)
-    s.add_argument("--seed", type=arg.seed, default=2025)
+    s.add_argument("--out", default="data_samples", type=arg.output_dir,
+                   help="output folder (default: data_samples)")
+    s.add_argument("--seed", type=arg.seed, default=2025, help="seed of the sample pairs (default: 2025)")
     s.set_defaults(func=cmd_samples)
 
     s = sub.add_parser("demo", help="run the pipeline on the shipped samples and write a picture")
     s.add_argument("--samples", default=None, help="samples folder (default: the shipped one)")
-    s.add_argument("--out", default="out/demo", type=arg.output_dir)
+    s.add_argument("--out", default="out/demo", type=arg.output_dir,
+                   help="output folder for the pictures (default: out/demo)")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("train-vae", help="train the VecSet VAE (checkpoints, --resume)")
-    s.add_argument("--preset", choices=("smoke", "lecture", "classroom", "paper"), default="classroom")
+    s.add_argument("--preset", choices=VAE_PRESET_NAMES, default="classroom",
+                   help="VAE preset: architecture, training schedule and pairs (default: classroom)")
     s.add_argument("--out", required=True, type=arg.output_file, help="weights checkpoint to write (state saved beside it)")
     s.add_argument("--steps", type=arg.positive_int, default=None, help="override the preset's steps")
     s.add_argument("--resume", action="store_true", help="continue from the saved state")
@@ -85,17 +117,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: made under runs/)")
     s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
     s.add_argument("--workers", type=arg.positive_int, default=2, help="processes for pair generation")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_train_vae)
 
     s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
     s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the checkpoint's, made if missing)")
-    s.add_argument("--resolution", type=arg.grid_resolution, default=64)
-    s.add_argument("--points", type=arg.positive_int, default=100_000)
-    s.add_argument("--max-shapes", type=arg.positive_int, default=None)
-    s.add_argument("--device", default="cpu", type=arg.device)
-    s.add_argument("--workers", type=arg.positive_int, default=2)
+    s.add_argument("--resolution", type=arg.grid_resolution, default=64,
+                   help="marching-cubes grid of the decoded meshes (default: 64)")
+    s.add_argument("--points", type=arg.positive_int, default=100_000,
+                   help="surface and volume samples per metric (default: 100000)")
+    s.add_argument("--max-shapes", type=arg.positive_int, default=None,
+                   help="evaluate only the first this many held-out shapes (default: all)")
+    s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
+    s.add_argument("--workers", type=arg.positive_int, default=2,
+                   help="processes for pair generation (when the pairs are made)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
     s.add_argument("--narrow-band", type=arg.positive_float, default=None,
@@ -110,49 +146,56 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preview", default=None, metavar="PNG", type=arg.png_path,
                    help="also write a picture of a few held-out shapes: fine / VAE(fine) / coarse / VAE(coarse)")
     s.add_argument("--preview-shapes", type=arg.positive_int, default=6, help="shapes in --preview (one per family)")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_eval_vae)
 
     def refine_options(s):
+        """The sampler options ``refine`` and ``eval-flow`` share."""
         s.add_argument("--steps", type=arg.positive_int, default=10, help="sampler steps")
         s.add_argument("--cfg", type=arg.finite_float, default=1.0, help="classifier-free guidance scale (1: off)")
         s.add_argument("--noise-aug", type=arg.noise_level, default=0, help="integer DDPM noise level added to z0")
-        s.add_argument("--sampler", choices=("euler", "heun"), default="euler")
+        s.add_argument("--sampler", choices=tuple(SAMPLERS), default="euler",
+                       help="ODE integrator of the flow (default: euler; heun: two velocity calls a step)")
         s.add_argument("--resolution", type=arg.grid_resolution, default=64, help="marching-cubes grid")
-        s.add_argument("--seed", type=arg.seed, default=0)
+        s.add_argument("--seed", type=arg.seed, default=0,
+                       help="seed of the surface samples, the query points and the noise (default: 0)")
         s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
         s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
 
-    from ..refiner import FLOW_TRAIN_PRESETS, VARIANTS
-
     s = sub.add_parser("train-flow", help="train the flow refiner of one ablation variant")
-    s.add_argument("--preset", choices=tuple(FLOW_TRAIN_PRESETS), default="classroom")
-    s.add_argument("--variant", choices=tuple(VARIANTS), default="full")
+    s.add_argument("--preset", choices=FLOW_PRESET_NAMES, default="classroom",
+                   help="flow preset: DiT size and training schedule (default: classroom)")
+    s.add_argument("--variant", choices=tuple(VARIANTS), default="full",
+                   help="ablation variant of the method (default: full, the paper's)")
     s.add_argument("--out", required=True, type=arg.output_file, help="weights checkpoint to write (state saved beside it)")
     s.add_argument("--steps", type=arg.nonnegative_int, default=None, help="override the preset's steps (0: untrained)")
-    s.add_argument("--resume", action="store_true")
+    s.add_argument("--resume", action="store_true", help="continue from the saved state")
     s.add_argument("--vae", default=None, help="VAE checkpoint (default: the shipped classroom one)")
     s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
-    s.add_argument("--device", default="cpu", type=arg.device)
-    s.add_argument("--workers", type=arg.positive_int, default=2)
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
+    s.add_argument("--workers", type=arg.positive_int, default=2, help="processes for pair generation")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_train_flow)
 
     s = sub.add_parser("eval-flow", help="held-out metrics of a refiner checkpoint")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom refiner")
-    s.add_argument("--data", default=None)
-    s.add_argument("--points", type=arg.positive_int, default=100_000)
-    s.add_argument("--max-shapes", type=arg.positive_int, default=None)
-    s.add_argument("--workers", type=arg.positive_int, default=2)
+    s.add_argument("--data", default=None,
+                   help="a pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
+    s.add_argument("--points", type=arg.positive_int, default=100_000,
+                   help="surface and volume samples per metric (default: 100000)")
+    s.add_argument("--max-shapes", type=arg.positive_int, default=None,
+                   help="evaluate only the first this many held-out shapes (default: all)")
+    s.add_argument("--workers", type=arg.positive_int, default=2,
+                   help="processes for pair generation (when the pairs are made)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--record", action="store_true", help="store the metrics in the checkpoint's manifest")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
     refine_options(s)
     s.set_defaults(func=cmd_eval_flow)
 
-    from ..ablation import ABLATION_PRESETS
     s = sub.add_parser("ablate", help="the paper's ablation table (Table 2) at classroom scale")
-    s.add_argument("--preset", choices=tuple(ABLATION_PRESETS), default="classroom")
+    s.add_argument("--preset", choices=ABLATION_PRESET_NAMES, default="classroom",
+                   help="ablation preset: flow size, training and evaluation budget (default: classroom)")
     s.add_argument("--seeds", type=arg.positive_int, default=1, help="seeds 0 … K-1 per trained row")
     s.add_argument("--out", required=True, type=arg.output_dir, help="output folder (a rerun resumes it)")
     s.add_argument("--rows", default=None, help="comma-separated subset of the rows (default: all)")
@@ -163,11 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only rebuild the table and plots from the stored results in --out")
     s.add_argument("--inception", default=None,
                    help="Inception-v3 weights file: report FID instead of the offline FD-HOG")
-    s.add_argument("--device", default="cpu", type=arg.device)
+    s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
     s.add_argument("--workers", type=arg.positive_int, default=2,
                    help="processes for pair generation and for the row × seed runs "
                         "(the CPU threads are split between them)")
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_ablate)
 
     s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
@@ -179,8 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "front view rendered from the input")
     s.add_argument("--ckpt", default=None, help="refiner checkpoint (default: the shipped one)")
     s.add_argument("--preview", default=None, type=arg.png_path, help="write an input-vs-refined PNG here")
-    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000)
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000,
+                   help="refuse an input with more faces than this (default: 2000000)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
     refine_options(s)
     s.set_defaults(func=cmd_refine)
 
@@ -198,14 +242,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..errors import Dg3dError
-    from ..geometry.grid import EmptySurfaceError
-
+    """Run the ``dg3dlab`` command on ``argv`` (default: ``sys.argv[1:]``) → exit status: 0 on
+    success, 2 with one ``dg3dlab: error: …`` line for a user's error, 130 when interrupted."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    # Process-wide, so set here at the entry point and not in the library: decoding chunks and
+    # training steps reuse the pages the last one freed (DG3DLAB_MALLOC=default opts out).
+    retain_freed_memory()
     args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded in manifests
-    if args.command in ("train-vae", "train-flow", "ablate", "pairs"):
-        from .._provenance import git_commit
+    if args.command in RECORDS_COMMIT_AT_START:
         git_commit()   # the commit a long run started from (cached for its manifest)
     try:
         return args.func(args)
@@ -221,7 +266,5 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         if "torch.distributed" in sys.modules:   # leave a torchrun process group cleanly
-            from ..distributed import teardown
-
             teardown()
 

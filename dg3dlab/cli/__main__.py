@@ -2,6 +2,6 @@
 
 import sys
 
-from . import main
+from dg3dlab.cli import main
 
 sys.exit(main())

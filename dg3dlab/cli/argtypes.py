@@ -7,8 +7,13 @@ import argparse
 import math
 from pathlib import Path
 
+from dg3dlab.core.errors import UsageError
+from dg3dlab.core.hardware import check_device
+from dg3dlab.refiner.flow import NoiseSchedule
+
 
 def positive_int(text: str) -> int:
+    """An integer ≥ 1 (a count of pairs, steps, points, processes …)."""
     value = int(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive integer, not {text}")
@@ -16,6 +21,7 @@ def positive_int(text: str) -> int:
 
 
 def nonnegative_int(text: str) -> int:
+    """An integer ≥ 0 (e.g. training steps, where 0 keeps the untrained model)."""
     value = int(text)
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be 0 or a positive integer, not {text}")
@@ -23,6 +29,7 @@ def nonnegative_int(text: str) -> int:
 
 
 def seed(text: str) -> int:
+    """A random seed both numpy and torch accept: an integer in 0 .. 2**32 - 1."""
     value = int(text)
     if not 0 <= value < 2**32:   # numpy's and torch's common range
         raise argparse.ArgumentTypeError(f"a seed must be in 0 .. 2**32 - 1, not {text}")
@@ -30,6 +37,7 @@ def seed(text: str) -> int:
 
 
 def positive_float(text: str) -> float:
+    """A number > 0 (nan refused): a learning rate, a distance, a band width."""
     value = float(text)
     if not value > 0:   # also refuses nan
         raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
@@ -37,6 +45,7 @@ def positive_float(text: str) -> float:
 
 
 def finite_float(text: str) -> float:
+    """Any finite number, negative or zero included (nan and ±inf refused)."""
     value = float(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"must be a finite number, not {text}")
@@ -53,9 +62,6 @@ def png_path(text: str) -> str:
 
 def device(text: str) -> str:
     """cpu, cuda or cuda:N — refused at once where torch cannot compute (no CUDA here, a typo)."""
-    from ..errors import UsageError
-    from ..hardware import check_device
-
     try:
         return check_device(text)
     except UsageError as exc:
@@ -93,6 +99,7 @@ MIN_GRID_RESOLUTION = 8   # below this marching cubes cannot show a shape
 
 
 def grid_resolution(text: str) -> int:
+    """Points a side of a marching-cubes grid: an integer ≥ MIN_GRID_RESOLUTION."""
     value = int(text)
     if value < MIN_GRID_RESOLUTION:
         raise argparse.ArgumentTypeError(f"a grid needs at least {MIN_GRID_RESOLUTION} points a side, not {text}")
@@ -100,8 +107,7 @@ def grid_resolution(text: str) -> int:
 
 
 def noise_level(text: str) -> int:
-    from ..flow import NoiseSchedule
-
+    """An integer DDPM noise level for noise augmentation: 0 (off) .. the schedule's last level."""
     value, top = int(text), NoiseSchedule().n_levels
     if not 0 <= value <= top:
         raise argparse.ArgumentTypeError(f"the noise-augmentation level is an integer in 0 .. {top}, not {text}")

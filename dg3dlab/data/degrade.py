@@ -18,8 +18,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from ..geometry.grid import marching_cubes
-from ..geometry.sdf import MeshSDF, SDFFunction
+from dg3dlab.geometry.grid import marching_cubes
+from dg3dlab.geometry.sdf import MeshSDF, SDFFunction
 
 # (axis, camera on the + side?) for the views used by the sparse-view reconstruction: the four
 # side views (+x, −x, +z, −z) and the top (+y), as an LRM's orthographic ring plus one above.

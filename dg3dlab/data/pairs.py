@@ -20,15 +20,15 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .._atomic import atomic_path, atomic_write_text
-from ..config import PairConfig
-from ..errors import DataError
-from ..geometry.grid import sdf_to_mesh
-from ..geometry.io import normalize_mesh
-from ..geometry.sampling import sample_surface
-from ..geometry.sdf import MeshSDF, SDFFunction
-from .degrade import degrade, degradation_params
-from .shapes import FAMILIES, Shape, make_shape
+from dg3dlab.core.atomic import atomic_path, atomic_write_text
+from dg3dlab.data.config import PairConfig
+from dg3dlab.core.errors import DataError
+from dg3dlab.geometry.grid import sdf_to_mesh
+from dg3dlab.geometry.io import normalize_mesh
+from dg3dlab.geometry.sampling import sample_surface
+from dg3dlab.geometry.sdf import MeshSDF, SDFFunction
+from dg3dlab.data.degrade import degrade, degradation_params
+from dg3dlab.data.shapes import FAMILIES, Shape, make_shape
 
 PAIR_FORMAT_VERSION = 1
 
@@ -109,7 +109,7 @@ def sdf_samples(sdf: SDFFunction, surface: np.ndarray, n_uniform: int, n_near: i
 
 def front_image(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
     """(H, W, 3) uint8 grey-shaded front view — the prompt image."""
-    from ..geometry.render import front_camera, render_mesh
+    from dg3dlab.geometry.render import front_camera, render_mesh
 
     return render_mesh(mesh, front_camera(resolution=resolution)).rgb()
 
@@ -204,6 +204,7 @@ def load_pair(path: str | os.PathLike) -> Pair:
 
 
 def pair_path(out_dir: str | os.PathLike, index: int) -> Path:
+    """Where pair ``index`` is stored under ``out_dir``: ``pairs/pair_<index:05d>.npz``."""
     return Path(out_dir) / "pairs" / f"pair_{index:05d}.npz"
 
 
@@ -240,6 +241,7 @@ class PairsReport:
 
     @property
     def pairs_per_second(self) -> float:
+        """Pairs generated per wall-clock second (NaN when no time was spent)."""
         return self.generated / self.seconds if self.seconds > 0 else float("nan")
 
 

@@ -14,16 +14,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text
-from ..config import pair_preset
-from ..metrics import compare_meshes
-from .degrade import DEGRADATIONS, degrade
-from .pairs import make_fine, pair_seed
-from .shapes import FAMILIES
+from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.data.config import pair_preset
+from dg3dlab.metrics import compare_meshes
+from dg3dlab.data.degrade import DEGRADATIONS, degrade
+from dg3dlab.data.pairs import make_fine, pair_seed
+from dg3dlab.data.shapes import FAMILIES
 
 
 @dataclass
 class TableRow:
+    """One row of the curation table: mean coarse-vs-fine metrics of ``n`` shapes of one family
+    (or ``"mean"`` over families) under one degradation; ``seconds`` per shape to degrade."""
+
     degradation: str
     family: str
     n: int

@@ -12,15 +12,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .._atomic import atomic_write_text
-from .._provenance import git_commit
-from ..config import pair_preset
-from ..errors import DataError
-from ..geometry.io import save_mesh
-from ..geometry.render import save_png
-from ..metrics import compare_meshes
-from .pairs import make_pair
-from .shapes import FAMILIES
+from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.core.provenance import git_commit
+from dg3dlab.data.config import pair_preset
+from dg3dlab.core.errors import DataError
+from dg3dlab.geometry.io import save_mesh
+from dg3dlab.geometry.render import save_png
+from dg3dlab.metrics import compare_meshes
+from dg3dlab.data.pairs import make_pair
+from dg3dlab.data.shapes import FAMILIES
 
 SAMPLES_ENV = "DG3DLAB_SAMPLES"
 
@@ -54,6 +54,8 @@ def unseen_meshes() -> dict[str, Path]:
 
 @dataclass
 class SampleFiles:
+    """The files of one sample family: fine and coarse meshes (PLY) and the prompt image (PNG)."""
+
     family: str
     fine: Path
     coarse: Path

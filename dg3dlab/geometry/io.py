@@ -17,21 +17,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .._atomic import atomic_path
-from ..errors import (
-    DegenerateMeshError,
-    EmptyFileError,
-    FaceIndexError,
-    IsADirectoryMeshError,
-    MeshError,
-    MissingPathError,
-    NoFacesError,
-    NonFiniteVerticesError,
-    NotAMeshError,
-    TooLargeMeshError,
-    TruncatedFileError,
-    UnsupportedFormatError,
-)
+from dg3dlab.core.atomic import atomic_path
+from dg3dlab.core.errors import (DegenerateMeshError, EmptyFileError, FaceIndexError,
+                                 IsADirectoryMeshError, MeshError, MissingPathError, NoFacesError,
+                                 NonFiniteVerticesError, NotAMeshError, TooLargeMeshError,
+                                 TruncatedFileError, UnsupportedFormatError)
 
 SUPPORTED_EXTENSIONS = (".obj", ".ply", ".stl", ".off", ".glb")
 DEFAULT_MAX_FACES = 2_000_000
@@ -53,9 +43,11 @@ class Normalization:
         return np.asarray(points, dtype=np.float64) / self.scale + np.asarray(self.center)
 
     def apply_mesh(self, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+        """A copy of an input-frame mesh moved into the unit box (same faces)."""
         return trimesh.Trimesh(self.apply(mesh.vertices), mesh.faces.copy(), process=False)
 
     def inverse_mesh(self, mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+        """A copy of a unit-box mesh moved back into the input frame (same faces)."""
         return trimesh.Trimesh(self.inverse(mesh.vertices), mesh.faces.copy(), process=False)
 
 
@@ -185,7 +177,7 @@ def load_mesh(path: str | os.PathLike, max_faces: int = DEFAULT_MAX_FACES) -> tr
     """Load a mesh file (OBJ/PLY/STL/OFF/GLB) as one validated triangle mesh.
 
     A multi-body scene is merged into one mesh (its node transforms applied). Quads and polygons
-    are triangulated by trimesh. Raises a :class:`~dg3dlab.errors.MeshError` subclass with a
+    are triangulated by trimesh. Raises a :class:`~dg3dlab.core.errors.MeshError` subclass with a
     one-line message for every kind of bad input.
     """
     path = Path(path)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from dg3dlab._atomic import atomic_path
+from dg3dlab.core.atomic import atomic_path
 
 try:  # Embree (via embreex) is required: trimesh's pure-numpy ray tracer is ~100x slower.
     from trimesh.ray.ray_pyembree import RayMeshIntersector as EmbreeIntersector
@@ -40,21 +40,9 @@ except ImportError:  # pragma: no cover - environment without embreex
     EmbreeIntersector = None  # type: ignore[assignment,misc]
     EMBREE_AVAILABLE = False
 
-__all__ = [
-    "Camera",
-    "RenderResult",
-    "render_mesh",
-    "front_camera",
-    "side_cameras",
-    "dodecahedron_cameras",
-    "dodecahedron_vertices",
-    "normals_from_depth",
-    "save_png",
-    "image_grid",
-    "resize_image",
-    "to_uint8",
-    "EMBREE_AVAILABLE",
-]
+__all__ = ["Camera", "RenderResult", "render_mesh", "front_camera", "side_cameras",
+           "dodecahedron_cameras", "dodecahedron_vertices", "normals_from_depth", "save_png",
+           "image_grid", "resize_image", "to_uint8", "EMBREE_AVAILABLE"]
 
 # Lambertian shading constants: grey albedo, ambient fraction; headlight along the view axis.
 ALBEDO = 0.85
@@ -75,6 +63,9 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Camera:
+    """A perspective or orthographic camera at ``position`` (world units) looking at ``target``,
+    rendering square images of ``resolution``² pixels (conventions in the module docstring)."""
+
     position: tuple[float, float, float]
     target: tuple[float, float, float] = (0, 0, 0)
     up: tuple[float, float, float] = (0, 1, 0)
@@ -200,6 +191,8 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 
 @dataclass
 class RenderResult:
+    """The per-pixel buffers :func:`render_mesh` returns for one camera (H = W = ``camera.resolution``)."""
+
     depth: np.ndarray  # (H, W) float32, distance along the view axis; np.inf where no hit
     normals: np.ndarray  # (H, W, 3) float32 world-space unit normals facing the camera; 0 where no hit
     mask: np.ndarray  # (H, W) bool hit mask

@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from .sampling import morton_order
+from dg3dlab.geometry.sampling import morton_order
 
 SDFFunction = Callable[[np.ndarray], np.ndarray]
 """Anything mapping (N, 3) points to (N,) signed distances."""

@@ -14,38 +14,39 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_path, atomic_write_text
-from ..data.degrade import DEFAULT_DEGRADATION, degrade
-from ..data.samples import list_samples
-from ..geometry.io import load_mesh, normalize_mesh
-from ..geometry.render import Camera, render_mesh
-from ..metrics import compare_meshes
+from dg3dlab.core.atomic import atomic_path, atomic_write_text
+from dg3dlab.data.degrade import DEFAULT_DEGRADATION, degrade
+from dg3dlab.data.samples import list_samples
+from dg3dlab.geometry.io import load_mesh, normalize_mesh
+from dg3dlab.geometry.render import Camera, render_mesh
+from dg3dlab.metrics import compare_meshes
 
 THREE_QUARTER = Camera(position=(1.25, 0.95, 1.65), fov_deg=36.0, resolution=256)
 
 
 def _save_grid(fig, axes, row_labels, title: str, picture: Path) -> Path:
     """Label the rows of a (rows × samples) figure, title it and write it atomically."""
-    import matplotlib.pyplot as plt
-
     for ax, label in zip(axes[:, 0], row_labels):
         ax.set_ylabel(label, fontsize=9)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     with atomic_path(picture) as tmp:
         fig.savefig(tmp, dpi=90)
-    plt.close(fig)
     return picture
 
 
 @dataclass
 class DemoResult:
+    """What :func:`run_demo` wrote (the picture, the metrics JSON), its per-family rows (coarse vs
+    fine metrics) and its wall time in seconds."""
+
     picture: Path
     metrics_path: Path
     rows: list[dict] = field(default_factory=list)
     seconds: float = 0.0
 
     def summary(self) -> str:
+        """A text table of coarse vs fine per family (CD-L1, F-score at 0.01, IoU) and the picture."""
         lines = [f"{'family':>14s}  CD-L1   F@0.01  IoU"]
         for r in self.rows:
             lines.append(f"{r['family']:>14s}  {r['chamfer_l1']:.4f}  {r['fscore']:.3f}  {r['iou']:.3f}")
@@ -54,10 +55,9 @@ class DemoResult:
 
 
 def run_demo(samples: str | Path | None, out_dir: str | Path, n_points: int = 50_000) -> DemoResult:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The module docstring's run on every family of ``samples`` (None: the shipped samples): writes
+    ``demo.png`` (prompt | fine | coarse, one column per family) and ``demo.json`` into ``out_dir``."""
+    from matplotlib.figure import Figure
     from PIL import Image
 
     t0 = time.perf_counter()
@@ -65,7 +65,8 @@ def run_demo(samples: str | Path | None, out_dir: str | Path, n_points: int = 50
     out.mkdir(parents=True, exist_ok=True)
     items = list_samples(samples)
     # Families as columns, stages as rows: a wide picture that reads left to right.
-    fig, axes = plt.subplots(3, len(items), figsize=(1.9 * len(items), 6.4), squeeze=False)
+    fig = Figure(figsize=(1.9 * len(items), 6.4))
+    axes = fig.subplots(3, len(items), squeeze=False)
     rows = []
     for i, s in enumerate(items):
         fine, _ = normalize_mesh(load_mesh(s.fine))
@@ -96,6 +97,7 @@ class RefineDemoResult(DemoResult):
     """Rows: family, coarse / refined metrics against fine, seconds per shape."""
 
     def summary(self) -> str:
+        """A text table of coarse → refined CD-L1 and F-score per family, with seconds per shape."""
         lines = [f"{'family':>14s}  CD-L1 coarse → refined   F@0.01 coarse → refined   seconds"]
         for r in self.rows:
             c, f = r["coarse"], r["refined"]
@@ -109,16 +111,14 @@ def run_refine_demo(samples: str | Path | None, out_dir: str | Path, refiner_ckp
                     vae_ckpt: str | Path, n_points: int = 50_000) -> RefineDemoResult:
     """Refine every shipped coarse sample with the shipped refiner (its own prompt image), write
     ``refined_<family>.ply``, a coarse | refined | fine picture and the metrics against fine."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
     from PIL import Image
 
-    from ..geometry.io import save_mesh
-    from ..refine import RefineSettings, refine_mesh
-    from ..refiner import build_refiner_from_checkpoint
-    from ..train import build_vae_from_checkpoint
+    from dg3dlab.geometry.io import save_mesh
+    from dg3dlab.pipeline import refine_mesh
+    from dg3dlab.refiner.config import RefineSettings
+    from dg3dlab.refiner.model import build_refiner_from_checkpoint
+    from dg3dlab.vae.train import build_vae_from_checkpoint
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -126,7 +126,8 @@ def run_refine_demo(samples: str | Path | None, out_dir: str | Path, refiner_ckp
     vae, _ = build_vae_from_checkpoint(vae_ckpt)
     refiner, _ = build_refiner_from_checkpoint(refiner_ckpt, vae)
     items = list_samples(samples)
-    fig, axes = plt.subplots(3, len(items), figsize=(1.9 * len(items), 6.4), squeeze=False)
+    fig = Figure(figsize=(1.9 * len(items), 6.4))
+    axes = fig.subplots(3, len(items), squeeze=False)
     rows = []
     for i, s in enumerate(items):
         t_shape = time.perf_counter()

@@ -124,7 +124,7 @@ def screenshot(
     configure_headless()
     import pyvista
 
-    from dg3dlab._atomic import atomic_path
+    from dg3dlab.core.atomic import atomic_path
 
     if isinstance(meshes, _trimesh.Trimesh):
         meshes = [meshes]

@@ -5,17 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .._atomic import atomic_path
-from ..geometry.render import render_mesh
-from .demo import THREE_QUARTER
+from dg3dlab.core.atomic import atomic_path
+from dg3dlab.geometry.render import render_mesh
+from dg3dlab.viz.demo import THREE_QUARTER, _save_grid
 
 
 def save_refine_preview(result, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG of ``result`` (a :class:`dg3dlab.refine.RefineResult`) atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """Write a PNG of ``result`` (a :class:`dg3dlab.pipeline.RefineResult`) atomically."""
+    from matplotlib.figure import Figure
 
     panels = []
     if result.image is not None:
@@ -24,7 +21,8 @@ def save_refine_preview(result, path: str | Path, title: str | None = None) -> P
                    f"input · {len(result.input_unit.faces) / 1000:.0f}k faces"))
     panels.append((render_mesh(result.refined_unit, THREE_QUARTER).rgb(),
                    f"refined · {len(result.refined_unit.faces) / 1000:.0f}k faces"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.3), squeeze=False)
+    fig = Figure(figsize=(3.0 * len(panels), 3.3))
+    axes = fig.subplots(1, len(panels), squeeze=False)
     for ax, (img, label) in zip(axes[0], panels):
         ax.imshow(img)
         ax.set_title(label, fontsize=9)
@@ -36,7 +34,6 @@ def save_refine_preview(result, path: str | Path, title: str | None = None) -> P
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90)
-    plt.close(fig)
     return path
 
 
@@ -45,21 +42,17 @@ VAE_PREVIEW_ROWS = (("fine", "fine (target)"), ("vae_fine", "VAE(fine)"), ("coar
 
 
 def save_vae_preview(report, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG of the kept examples of ``report`` (a :class:`dg3dlab.evaluate.VAEEvalReport`
+    """Write a PNG of the kept examples of ``report`` (a :class:`dg3dlab.vae.evaluate.VAEEvalReport`
     made with ``keep_examples``): shapes as columns, fine / VAE(fine) / coarse / VAE(coarse) as
     rows, each captioned below with its Chamfer-L1 to the fine shape. Written atomically."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
-
-    from .demo import _save_grid
+    from matplotlib.figure import Figure
 
     if not report.examples:
         raise ValueError("the report kept no examples (evaluate_vae(..., keep_examples=K))")
     cols = len(report.examples)
-    fig, axes = plt.subplots(len(VAE_PREVIEW_ROWS), cols, figsize=(1.9 * cols, 8.2), squeeze=False)
+    fig = Figure(figsize=(1.9 * cols, 8.2))
+    axes = fig.subplots(len(VAE_PREVIEW_ROWS), cols, squeeze=False)
     for j, ex in enumerate(report.examples):
         for i, (key, _) in enumerate(VAE_PREVIEW_ROWS):
             ax, mesh = axes[i, j], ex["meshes"][key]

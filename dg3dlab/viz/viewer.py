@@ -14,7 +14,7 @@ Backend decision (pyvista 0.49.3 / VTK 9.7.2, read from the installed source)
     ``plotter.trame.export_html`` (ImportError without trame-pyvista). In this project's venv the
     entry-point group is empty and ``trame``, ``trame_pyvista``, ``trame_vtk`` are not importable
     (``pyvista[jupyter]`` is not installed). ``trame``/``client`` also fetch VTK wasm at run time
-    (DESIGN.md §6), so they are never picked. ``html`` (scene kept in widget state) is picked only
+    (docs/design.md §6), so they are never picked. ``html`` (scene kept in widget state) is picked only
     when trame-pyvista has registered it (:func:`pyvista_html_available`).
 ``webgl``
     Ours, and what a live notebook gets here: the scene of :func:`scene_html` — mesh data inlined
@@ -27,8 +27,8 @@ pytest/nbmake, outside an IPython kernel, or in a kernel that no Jupyter server 
 nbconvert ``--execute``, papermill: no ``JPY_SESSION_NAME``) unless ``DG3DLAB_VIEWER``
 (``static``/``webgl``/``html``) says otherwise — set ``DG3DLAB_VIEWER=webgl`` where another frontend
 (e.g. VS Code) starts the kernel. In a kernel a Jupyter server started: ``html`` when available,
-else ``webgl``. The iframe needs trusted output (true for cells run in the session); a reopened,
-untrusted notebook shows nothing there until re-run.
+else ``webgl``. The iframe needs trusted output (true for cells run since the notebook was
+opened); a reopened, untrusted notebook shows nothing there until re-run.
 
 pyvista / VTK are imported lazily (inside :func:`show`), never at module import.
 """
@@ -43,7 +43,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from dg3dlab._atomic import atomic_path
+from dg3dlab.core.atomic import atomic_path
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh

@@ -57,16 +57,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .. import sdf_ops as ops
-from ._common import _Draw
-from .blocks import (
-    _Crate, _draw_crate, _draw_gear, _draw_heat_sink, _draw_studded_brick, _draw_wheel,
-    _Gear, _HeatSink, _StuddedBrick, _Wheel,
-)
-from .turned import (
-    _Barrel, _Bolt, _draw_barrel, _draw_bolt, _draw_golf_ball, _draw_mug, _draw_vase,
-    _GolfBall, _Mug, _Vase,
-)
+from dg3dlab.data import sdf_ops as ops
+from dg3dlab.data.shapes._common import _Draw
+from dg3dlab.data.shapes.blocks import (_Crate, _draw_crate, _draw_gear, _draw_heat_sink,
+                                        _draw_studded_brick, _draw_wheel, _Gear, _HeatSink,
+                                        _StuddedBrick, _Wheel)
+from dg3dlab.data.shapes.turned import (_Barrel, _Bolt, _draw_barrel, _draw_bolt, _draw_golf_ball,
+                                        _draw_mug, _draw_vase, _GolfBall, _Mug, _Vase)
 
 __all__ = ["FAMILIES", "Shape", "make_shape", "random_shape"]
 

@@ -10,8 +10,8 @@ import math
 
 import numpy as np
 
-from .. import sdf_ops as ops
-from ._common import _Draw, _f
+from dg3dlab.data import sdf_ops as ops
+from dg3dlab.data.shapes._common import _Draw, _f
 
 
 # ======================================================================================

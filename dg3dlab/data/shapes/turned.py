@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .. import sdf_ops as ops
-from ._common import _SQRT_HALF, _Draw, _f, _Profile, _smooth_profile, _u_groove
+from dg3dlab.data import sdf_ops as ops
+from dg3dlab.data.shapes._common import _SQRT_HALF, _Draw, _f, _Profile, _smooth_profile, _u_groove
 
 
 # ======================================================================================

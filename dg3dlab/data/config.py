@@ -1,0 +1,63 @@
+"""Configuration dataclasses with named presets.
+
+Override any field with :func:`dataclasses.replace`:
+
+>>> from dataclasses import replace
+>>> cfg = replace(PAIR_PRESETS["classroom"], fine_resolution=160)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+
+PRESET_NAMES = ("smoke", "classroom", "paper")
+
+
+@dataclass(frozen=True)
+class PairConfig:
+    """How coarse–fine pairs are made and stored.
+
+    n_surface_points: surface samples (with normals) per shape (paper N = 20480)
+    n_sdf_uniform:    SDF samples uniform in [-sdf_bound, sdf_bound]³ per shape
+    n_sdf_near:       SDF samples near the surface per shape (half at each σ of near_sigmas)
+    near_sigmas:      Gaussian offsets (world units) of the near-surface samples
+    fine_resolution:  marching-cubes grid of the fine mesh (128³ resolves 2 % detail by ~2 voxels)
+    image_resolution: side of the front-view prompt image (pixels)
+    detail_scale:     multiplies the procedural detail sizes (1 = 2–5 % of the box)
+    degradation:      name in dg3dlab.data.degrade.DEGRADATIONS
+    heldout_fraction: share of pairs in the fixed held-out split
+    """
+
+    n_surface_points: int = 20480
+    n_sdf_uniform: int = 16384
+    n_sdf_near: int = 32768
+    near_sigmas: tuple[float, float] = (0.005, 0.02)
+    sdf_bound: float = 0.55
+    fine_resolution: int = 128
+    image_resolution: int = 128
+    detail_scale: float = 1.0
+    degradation: str = "sparse_view"
+    heldout_fraction: float = 0.1
+
+    def digest(self) -> str:
+        """Short hash identifying everything that changes a pair's content."""
+        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:12]
+
+
+PAIR_PRESETS: dict[str, PairConfig] = {
+    "smoke": PairConfig(n_surface_points=2048, n_sdf_uniform=2048, n_sdf_near=2048,
+                        fine_resolution=64, image_resolution=64),
+    "classroom": PairConfig(),
+    "paper": PairConfig(n_sdf_uniform=100_000, n_sdf_near=200_000, fine_resolution=256,
+                        image_resolution=512),
+}
+
+
+def pair_preset(name: str) -> PairConfig:
+    """The :class:`PairConfig` of preset ``name`` (smoke, classroom, paper); ValueError if unknown."""
+    if name not in PAIR_PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PAIR_PRESETS)}")
+    return PAIR_PRESETS[name]
