@@ -19,9 +19,27 @@ def test_flop_counter_counts_a_matmul_and_a_linear_exactly():
     assert count_flops(lambda: lin(x).sum().backward()) == 3 * 2 * 5 * 32 * 8
 
 
-def test_matmul_peak_is_a_plausible_rate():
-    rate = matmul_peak(torch.float32, n=256, repeat=2)
-    assert 1e8 < rate < 1e14
+def test_matmul_peak_is_flops_over_the_best_time(monkeypatch):
+    import dg3dlab.bench.models as bm
+
+    monkeypatch.setattr(bm, "best_of", lambda fn, repeat=3: 0.5)   # a known time
+    assert bm.matmul_peak(torch.float32, n=64, repeat=2) == 2 * 64 ** 3 / 0.5
+
+
+def test_matmul_peak_agrees_with_an_independent_timing():
+    import time
+
+    n = 256
+    rate = matmul_peak(torch.float32, n=n, repeat=3)
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    independent = 2 * n ** 3 / min(times)
+    assert independent / 8 < rate < independent * 8   # same op, same machine: same order
 
 
 def test_summary_reports_targets_met_and_missed():

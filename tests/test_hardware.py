@@ -38,8 +38,11 @@ def test_environment_forces_the_choice(monkeypatch):
 def test_this_machine_reads_its_flags():
     flags = hardware.cpu_flags()
     assert isinstance(flags, frozenset)
-    if flags:   # Linux: x86 always lists sse2, Arm asimd/fp
-        assert {"sse2", "fp", "asimd"} & flags
+    machine = platform.machine().lower()
+    if platform.system() == "Linux" and machine in ("x86_64", "amd64"):
+        assert "sse2" in flags                 # every x86-64 CPU has it
+    elif platform.system() == "Linux" and machine in ("aarch64", "arm64"):
+        assert {"fp", "asimd"} & flags
 
 
 def test_training_records_its_precision(smoke_pairs, tmp_path, monkeypatch):

@@ -33,7 +33,8 @@ def test_there_are_notebooks():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not egl_available(), reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
+@pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1",
+                    reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
 def test_notebook_runs_headless_in_smoke_mode(notebook):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "JPY_SESSION_NAME")}
@@ -224,7 +225,8 @@ def test_exported_viewer_script_runs_against_a_stub_webgl(tmp_path):
     assert 0.2 < result["ndc"] < 1.0                                 # in view, not a speck
 
 
-@pytest.mark.skipif(not egl_available(), reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
+@pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1",
+                    reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
 def test_show_static_renders_rows_and_overlays_in_a_subprocess():
     code = textwrap.dedent("""
         import numpy as np, trimesh

@@ -212,8 +212,19 @@ def test_image_grid_and_resize():
     assert small.shape == (16, 16, 3) and small.dtype == np.uint8 and (np.abs(small.astype(int) - 200) <= 1).all()
 
 
-def test_egl_available_is_bool():
-    assert isinstance(egl_available(), bool)
+def test_egl_is_found_where_it_is_required():
+    """``DG3DLAB_REQUIRE_EGL=1`` (set by .ci/run): headless OpenGL must load, so no 3D test or
+    notebook skips there. Elsewhere the answer must agree with a direct load of libEGL."""
+    import ctypes
+
+    if os.environ.get("DG3DLAB_REQUIRE_EGL") == "1":
+        assert egl_available(), "libEGL cannot be loaded, and DG3DLAB_REQUIRE_EGL=1"
+    try:
+        ctypes.CDLL("libEGL.so.1")
+        loads = True
+    except OSError:
+        loads = False
+    assert egl_available() is True if loads else isinstance(egl_available(), bool)
 
 
 def test_headless_import_is_lazy():
@@ -223,7 +234,7 @@ def test_headless_import_is_lazy():
     assert out.stdout.strip() == "False"
 
 
-@pytest.mark.skipif(not egl_available(), reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
+@pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1", reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
 def test_pyvista_screenshot_subprocess(tmp_path):
     out_png = tmp_path / "sphere.png"
     code = textwrap.dedent(
