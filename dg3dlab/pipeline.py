@@ -7,12 +7,18 @@ load + validate → normalise to the unit box → sample the surface → encode 
 Without an image, a refiner trained with image prompts gets one rendered from the *input mesh
 itself* with the training camera (front view, grey shading): the prompt then carries only what
 the coarse shape shows. Pass ``image=`` to use a real prompt.
+
+Every refinement also scores its input (:mod:`dg3dlab.refiner.ood`): how well the VAE describes
+the normalised input, against the same score on the training shapes. Beyond the calibrated
+threshold the input looks unlike the shapes the models were trained on and the refined mesh is
+likely worse than the input (``RefineResult.ood``; ``dg3dlab refine`` prints a warning).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -23,6 +29,9 @@ from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.refiner.flow import Trajectory
 from dg3dlab.refiner.model import Refiner
+from dg3dlab.refiner.ood import (CALIBRATION_SUFFIX, OODCalibration, OODCheck, check_score,
+                                 SCORE_NAME, find_calibration, load_calibration,
+                                 score_points)
 from dg3dlab.refiner.sampling import prompt_image, refine_latent
 from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.vae.model import VecSetVAE
@@ -31,7 +40,8 @@ from dg3dlab.vae.model import VecSetVAE
 @dataclass
 class RefineResult:
     """What :func:`refine_mesh` returns: the refined mesh (input frame and unit box), the normalised
-    input, the flow's trajectory, the tokens' anchors, the prompt used and seconds per stage."""
+    input, the flow's trajectory, the tokens' anchors, the prompt used, seconds per stage and the
+    input's out-of-distribution check (:class:`~dg3dlab.refiner.ood.OODCheck`)."""
 
     refined: trimesh.Trimesh          # in the input's frame and scale
     refined_unit: trimesh.Trimesh     # in the unit box
@@ -42,6 +52,7 @@ class RefineResult:
     image_source: str                 # "given", "rendered from the input" or "none"
     seconds: dict = field(default_factory=dict)
     refined_query_points: np.ndarray | None = None   # (M, 3) where the refined tokens were decoded
+    ood: OODCheck | None = None                       # the input's score against the calibration
 
 
 def load_image(path) -> np.ndarray:
@@ -66,16 +77,42 @@ def load_image(path) -> np.ndarray:
     return img
 
 
+def resolve_calibration(vae: VecSetVAE, calibration="auto") -> tuple[OODCalibration | None, str]:
+    """The OOD calibration to check an input against → (calibration or None, where it came from or
+    why there is none). ``calibration``: "auto" (the shipped one, if made for ``vae``), an
+    :class:`~dg3dlab.refiner.ood.OODCalibration`, a ``.ood.json`` file, a refiner checkpoint (the
+    calibration beside it, else the shipped one), or None (no threshold)."""
+    if calibration is None:
+        return None, "none given"
+    if isinstance(calibration, OODCalibration):
+        return calibration, "given"
+    if isinstance(calibration, str) and calibration == "auto":
+        return find_calibration(vae)
+    path = Path(calibration)
+    if path.name.endswith(CALIBRATION_SUFFIX):
+        return load_calibration(path, vae)
+    return find_calibration(vae, path)
+
+
 def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
                 image: np.ndarray | None = None, settings: RefineSettings = RefineSettings(),
-                progress: bool = False) -> RefineResult:
-    """Refine a (validated) mesh in any frame; the result comes back in the same frame."""
+                progress: bool = False, calibration="auto") -> RefineResult:
+    """Refine a (validated) mesh in any frame; the result comes back in the same frame.
+
+    ``calibration`` (:func:`resolve_calibration`: default the shipped one) sets the threshold of
+    the input's out-of-distribution score, reported in ``RefineResult.ood``; refinement goes on
+    whatever the score."""
     seconds = {}
     t0 = time.perf_counter()
     unit, norm = normalize_mesh(mesh)
     surface = sample_surface(unit, settings.n_points, seed=settings.seed)
     img, source = prompt_image(refiner, unit, image)
     seconds["prepare"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cal, note = resolve_calibration(vae, calibration)
+    name = cal.score if cal is not None else SCORE_NAME
+    ood = check_score(score_points(vae, surface.points, surface.normals, settings, name), cal, note)
+    seconds["ood"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     traj, anchors = refine_latent(refiner, vae, surface.points, surface.normals, img, settings,
                                   progress)
@@ -85,4 +122,4 @@ def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
     refined_unit = decode_mesh(vae, z, settings.resolution, moved, settings.narrow_band)
     seconds["decode"] = time.perf_counter() - t0
     return RefineResult(norm.inverse_mesh(refined_unit), refined_unit, unit, traj,
-                        anchors[0].cpu().numpy(), img, source, seconds, moved[0].cpu().numpy())
+                        anchors[0].cpu().numpy(), img, source, seconds, moved[0].cpu().numpy(), ood)

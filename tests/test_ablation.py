@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -159,25 +160,146 @@ def test_a_failing_job_in_a_worker_is_reported_as_in_one_process(smoke_pairs, sm
     assert stale.read_bytes() == b"not a checkpoint"      # left for the user to look at
 
 
-def test_a_result_stored_before_a_config_field_existed_is_reused_at_its_default(tmp_path):
-    """results/ablation-classroom was written before ``pixel_aligned`` / ``transport_anchors`` /
-    ``image_size`` existed; at their defaults (what ran then) its rows are reused, otherwise not."""
-    import json
-    from dataclasses import asdict, replace
+def test_a_stored_row_is_reused_only_under_its_whole_key(tmp_path):
+    """A row's key holds its whole flow-training config, the VAE, the pair folders, the split and
+    the code version: with any of them changed the stored row is stale — not reused, and its
+    half-trained state dropped so the row retrains."""
+    from dataclasses import replace
 
-    from dg3dlab.experiments.ablation import AblationConfig, _stored
+    from dg3dlab.experiments.ablation import AblationConfig, _stored, row_identity
 
     cfg = AblationConfig()
-    old_config = {k: v for k, v in asdict(cfg).items()
-                  if k not in ("pixel_aligned", "transport_anchors", "image_size")}
-    identity = lambda c: {"config": asdict(c), "vae_sha256": "abc", "data": "/d", "features": "FD-HOG"}
+    suite = {"config": asdict(cfg), "vae_sha256": "abc", "data": {"root": "/d"}, "features": "FD-HOG",
+             "eval": {"root": "/d", "split": "heldout"}, "code_version": "v1"}
+    key = row_identity(suite, cfg, "full")
     folder = tmp_path / "runs" / "full-s0"
     folder.mkdir(parents=True)
-    stored = {"row": "full", "identity": {**identity(cfg), "config": old_config}}
-    (folder / "result.json").write_text(json.dumps(stored))
-    assert _stored(tmp_path, "full", 0, identity(cfg)) == stored
-    assert _stored(tmp_path, "full", 0, identity(replace(cfg, transport_anchors=True))) is None
-    assert _stored(tmp_path, "full", 0, {**identity(cfg), "vae_sha256": "other"}) is None
+
+    def store():
+        (folder / "result.json").write_text(json.dumps({"row": "full", "identity": key}))
+        (folder / "refiner.state.pt").write_bytes(b"state")
+
+    store()
+    assert _stored(tmp_path, "full", 0, key)["identity"] == key
+    changed = [row_identity({**suite, "config": asdict(replace(cfg, steps=251))}, replace(cfg, steps=251), "full"),
+               row_identity(suite, replace(cfg, warmup=10), "full"),
+               {**key, "vae_sha256": "other"}, {**key, "code_version": "v2"},
+               {**key, "eval": {"root": "/test", "split": None}}]
+    for other in changed:
+        store()
+        assert _stored(tmp_path, "full", 0, other) is None
+        assert not (folder / "refiner.state.pt").exists()       # it retrains from scratch
+    assert row_identity(suite, cfg, "full")["flow_config"]["strategy"] == "nn"
+    assert row_identity(suite, cfg, "no-tm")["flow_config"]["strategy"] == "fps"
+
+
+def test_a_changed_training_setting_recomputes_the_row(smoke_pairs, smoke_vae, tmp_path):
+    """End to end: the same suite again reuses its rows; with one flow-training setting changed
+    the trained row runs again (its numbers are not reprinted)."""
+    from dataclasses import replace
+
+    vae, _ = smoke_vae
+    rows = ["coarse", "full"]
+    run_ablation(tmp_path, vae, smoke_pairs, CFG, [0], rows, progress=False)
+    result = tmp_path / "runs" / "full-s0" / "result.json"
+    stamp = result.stat().st_mtime_ns
+    run_ablation(tmp_path, vae, smoke_pairs, CFG, [0], rows, progress=False)
+    assert result.stat().st_mtime_ns == stamp                         # reused
+    run_ablation(tmp_path, vae, smoke_pairs, replace(CFG, warmup=CFG.warmup + 1), [0], rows,
+                 progress=False)
+    assert result.stat().st_mtime_ns != stamp                         # recomputed
+    assert json.loads(result.read_text())["identity"]["flow_config"]["warmup"] == CFG.warmup + 1
+
+
+def test_the_code_digest_ignores_prose_and_sees_code():
+    from dg3dlab.experiments.ablation import code_digest, code_version
+
+    base = {"m.py": 'def f(x):\n    """Double."""\n    return 2 * x  # twice\n'}
+    prose = {"m.py": 'def f(x):\n    """Twice x."""\n    return 2 * x\n'}
+    code = {"m.py": 'def f(x):\n    """Double."""\n    return 3 * x\n'}
+    assert code_digest(base) == code_digest(prose) != code_digest(code)
+    assert len(code_version()) == 16
+
+
+# What each row's name promises to change in the full method's flow training, and nothing else.
+ROW_CHANGES = {"no-tm": {"strategy"}, "sort": {"strategy"}, "ot": {"strategy"}, "no-image": {"image"},
+               "no-noise-aug": {"noise_aug_max"}, "cross-attn": {"path"}, "diffusion": {"path"},
+               "no-pixel": {"pixel_aligned"}, "fixed-anchors": {"transport_anchors"},
+               "anchor-transport": {"transport_anchors"}, "cross-attn-anchored": {"path", "anchor_features"},
+               "diffusion-anchored": {"path", "anchor_features"}}
+
+
+@pytest.mark.parametrize("protocol", ["", "paper", "local"])
+def test_each_row_changes_exactly_what_its_name_says(protocol):
+    from dataclasses import replace
+
+    from dg3dlab.experiments.ablation import _row_flow_config
+    from dg3dlab.refiner.config import VARIANTS
+
+    cfg = replace(ABLATION_PRESETS["classroom"], protocol=protocol)
+    full = asdict(_row_flow_config(cfg, "full", 0))
+    assert asdict(_row_flow_config(cfg, "no-train", 0)) == full       # the same network, untrained
+    for row in VARIANTS:
+        if row == "full":
+            continue
+        changed = {k for k, v in asdict(_row_flow_config(cfg, row, 0)).items() if full[k] != v}
+        assert set(VARIANTS[row]) == ROW_CHANGES[row], row          # the name's promise, in the table
+        expected = {k for k in ROW_CHANGES[row] if VARIANTS[row][k] != full[k]}
+        if protocol:   # the protocol decides who sees anchors: under local, a noise start does
+            expected.discard("anchor_features")
+            if protocol == "local" and VARIANTS[row].get("path") in ("noise", "diffusion"):
+                expected.add("anchor_features")
+        assert changed == expected, (row, changed)
+
+
+def test_the_protocols_fix_what_every_row_sees():
+    from dataclasses import replace
+
+    from dg3dlab.experiments.ablation import ROWS, _row_flow_config
+
+    for row in [r for r in ROWS if r != "coarse"]:
+        paper = _row_flow_config(replace(CFG, protocol="paper"), row, 0)
+        local = _row_flow_config(replace(CFG, protocol="local"), row, 0)
+        assert not paper.transport_anchors and not paper.anchor_features and not paper.pixel_aligned
+        assert local.transport_anchors                               # decoded at its own target's anchors
+        assert local.anchor_features == (local.path in ("noise", "diffusion"))
+
+
+def test_a_protocol_refuses_a_vae_with_the_other_decoder(smoke_vae):
+    from dataclasses import replace
+
+    from dg3dlab.core.errors import UsageError
+    from dg3dlab.experiments.ablation import check_protocol
+
+    vae, _ = smoke_vae
+    right = "local" if vae.config.decoder_attention == "local" else "paper"
+    wrong = "paper" if right == "local" else "local"
+    check_protocol(replace(CFG, protocol=right), vae)
+    check_protocol(CFG, vae)                                         # as configured: no check
+    with pytest.raises(UsageError, match="decoder"):
+        check_protocol(replace(CFG, protocol=wrong), vae)
+
+
+def test_cfg_dropout_changes_the_training(smoke_pairs, smoke_vae, tmp_path):
+    """The `no-cfg-dropout` row of notebook 06 (cond_dropout 0) came out equal to `full` in the
+    smoke table: the row does change the training — the weights differ after the smoke budget —
+    and the smoke suite's metrics are too coarse to show it."""
+    from dataclasses import replace
+
+    from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+    from dg3dlab.refiner.model import build_refiner_from_checkpoint
+    from dg3dlab.refiner.train import train_flow
+
+    vae, _ = smoke_vae
+    base = replace(FLOW_TRAIN_PRESETS["smoke"], steps=8, eval_every=8, checkpoint_every=8)
+    weights = []
+    for dropout in (base.cond_dropout, 0.0):
+        ckpt = tmp_path / f"d{dropout}.pt"
+        train_flow(ckpt, vae, smoke_pairs, replace(base, cond_dropout=dropout), dit_preset="smoke",
+                   progress=False)
+        weights.append(build_refiner_from_checkpoint(ckpt, vae)[0].state_dict())
+    assert base.cond_dropout > 0 and base.image
+    assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
 
 
 def test_a_variant_is_a_row_and_every_call_stays_in_the_manifest(smoke_suite, tmp_path):

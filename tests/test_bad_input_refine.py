@@ -108,3 +108,14 @@ def test_bad_image_and_bad_checkpoints_through_refine(refiner_ckpt, smoke_vae, t
         assert _refine(src, out, ckpt, vae, *extra) == 2, name
         line = _one_error_line(capsys)
         assert not out.exists(), (name, line)
+
+
+def test_bad_input_with_json_is_one_error_line_and_no_json(bad_meshes, refiner_ckpt, smoke_vae, tmp_path, capsys):
+    """`--json` changes only what a success prints: a broken file is still one line, exit 2."""
+    capsys.readouterr()
+    for name, (path, _expected) in list(bad_meshes.items())[:4]:
+        assert _refine(path, tmp_path / "out.ply", refiner_ckpt, smoke_vae[1], "--json") == 2, name
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert captured.out == "" and len(lines) == 1 and lines[0].startswith("dg3dlab: error: "), \
+            (name, captured.err)

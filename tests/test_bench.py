@@ -7,7 +7,8 @@ import torch
 
 from dg3dlab.bench.suite import TARGETS, format_summary
 from dg3dlab.bench.common import BenchRow
-from dg3dlab.bench.models import count_flops, matmul_peak
+from dg3dlab.bench.mfu import MFU_ERROR
+from dg3dlab.bench.models import count_flops
 
 
 def test_flop_counter_counts_a_matmul_and_a_linear_exactly():
@@ -26,28 +27,13 @@ def test_matmul_peak_is_flops_over_the_best_time(monkeypatch):
     assert bm.matmul_peak(torch.float32, n=64, repeat=2) == 2 * 64 ** 3 / 0.5
 
 
-def test_matmul_peak_agrees_with_an_independent_timing():
-    import time
-
-    n = 256
-    rate = matmul_peak(torch.float32, n=n, repeat=3)
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        a @ b
-        times.append(time.perf_counter() - t0)
-    independent = 2 * n ** 3 / min(times)
-    assert independent / 8 < rate < independent * 8   # same op, same machine: same order
-
-
 def test_summary_reports_targets_met_and_missed():
     row = BenchRow("nn 2048 into 20480 (cKDTree)", 0.004, "torch.cdist", 0.04, 2048)
     result = {"rows": [row.as_dict()], "matmul_peak_flops": {"fp32": 1e11, "bf16": 4e11}, "threads": 2,
               "native_bf16": False, "training_precision": "fp32",
-              "train_detail": {"VAE": {"flops_per_step": 2e10, "mfu_bf16": 0.05, "mfu_fp32": 0.2,
-                                       "precision_used": "fp32", "mfu_used": 0.2}},
+              "train_detail": {"VAE": {"flops_per_step": 2e10, "bf16_seconds": None, "mfu_bf16": None,
+                                       "mfu_fp32": 0.2, "precision_used": "fp32", "mfu_used": 0.2,
+                                       "mfu_rounds": 5}},
               "refine_stages_seconds": {"encode": 0.1}, "peak_memory_mib": 900.0, "seconds": 50.0,
               "scaling": {"tokens_M": {"values": [64, 128], "seconds": [0.1, 0.2], "loglog_slope": 1.0}},
               "targets": {"nn_match_ms": {"target": "<= 10", "value": 4.0, "met": True},
@@ -55,17 +41,23 @@ def test_summary_reports_targets_met_and_missed():
     text = format_summary(result)
     assert "10.0x" in text and "target nn_match_ms <= 10: 4 met" in text
     assert "target train_mfu >= 0.3: 0.2 NOT met" in text
-    assert "no, so training runs in fp32" in text and "(training uses fp32)" in text
+    assert "no, so training runs in fp32" in text and "(training uses fp32; medians of 5 rounds" in text
+    assert "bf16 (emulated) 400 GFLOP/s" in text
     assert set(TARGETS) == {"refine_seconds", "train_mfu", "nn_match_ms", "grid_decode_points_per_s"}
-    # without native bf16 the step's time is shown, not an MFU against the emulated peak;
-    # --quick does not time that (emulated, unused) step at all
+    # --quick does not time the emulated (unused) bf16 step at all; a full run times it, and
+    # without native bf16 the step's time is shown, not an MFU against the emulated peak
+    assert "MFU fp32 0.200, bf16 not timed (emulated)" in text
     result["train_detail"]["VAE"]["bf16_seconds"] = 12.5
-    assert "MFU bf16 emulated, 12.5 s a step, fp32 0.200" in format_summary(result)
-    result["train_detail"]["VAE"]["mfu_bf16"] = None
-    assert "MFU bf16 not timed (emulated), fp32 0.200" in format_summary(result)
+    assert "MFU fp32 0.200, bf16 none (emulated, 12.5 s a step)" in format_summary(result)
     result["native_bf16"] = True
     result["train_detail"]["VAE"]["mfu_bf16"] = 0.05
-    assert "MFU bf16 0.050, fp32 0.200" in format_summary(result)
+    assert "MFU fp32 0.200, bf16 0.050" in format_summary(result)
+    # an MFU above 1 is stored as None: the summary says so instead of a number
+    result["train_detail"]["VAE"].update(mfu_bf16=None, mfu_fp32=None)
+    result["targets"]["train_mfu"] = {"target": ">= 0.3", "value": None, "met": None, "error": MFU_ERROR}
+    text = format_summary(result)
+    assert "MFU fp32 measurement error, bf16 measurement error" in text
+    assert "target train_mfu >= 0.3: measurement error" in text and "NOT met" not in text
 
 
 def test_decoder_flops_per_query_match_the_closed_form():
@@ -140,3 +132,136 @@ def test_plot_gives_each_bar_its_own_label(tmp_path, monkeypatch):
     assert len(set(drawn["labels"])) == 3
     assert "torch.cdist" in drawn["labels"][0] and "cKDTree" in drawn["labels"][1]
     assert drawn["colors"] == ["tab:green", "tab:green", "tab:red"]   # slower than its baseline
+
+
+def _tiny_step_fn(bf16: bool):
+    """A small MLP training step in the shape of the bench's step makers: (step, fwd_bwd)."""
+    torch.manual_seed(0)
+    model = torch.nn.Sequential(torch.nn.Linear(256, 512), torch.nn.GELU(), torch.nn.Linear(512, 256))
+    opt = torch.optim.SGD(model.parameters(), lr=1e-3)
+    x = torch.randn(512, 256)
+
+    def fwd_bwd():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = model(x).square().mean()
+        loss.backward()
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        fwd_bwd()
+        opt.step()
+
+    return step, fwd_bwd
+
+
+def _mfu_problems(obj, path="") -> list[str]:
+    """Every MFU in a bench result that is neither in (0, 1] nor None beside its error (or note)."""
+    bad = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if "mfu" in k and not k.endswith(("_error", "_note", "_rounds")) and not isinstance(v, (dict, list)):
+                if v is None:
+                    if not (obj.get(f"{k}_error") or obj.get(f"{k}_note")):
+                        bad.append(f"{path}{k}: None without an error or note")
+                elif not (isinstance(v, float) and 0 < v <= 1):
+                    bad.append(f"{path}{k}: {v!r}")
+            bad += _mfu_problems(v, f"{path}{k}.")
+        t = obj.get("targets", {}).get("train_mfu")
+        if t and not ((t["value"] is None and t["met"] is None) or 0 < t["value"] <= 1):
+            bad.append(f"{path}targets.train_mfu: {t}")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            bad += _mfu_problems(v, f"{path}{i}.")
+    return bad
+
+
+def test_the_mfu_checker_catches_what_it_should():
+    assert _mfu_problems({"a": {"mfu": 0.4}, "mfu_rounds": 5, "decode_mfu_fp32": 1.0}) == []
+    assert _mfu_problems({"mfu": None, "mfu_error": MFU_ERROR, "mfu_bf16": None, "mfu_bf16_note": "x"}) == []
+    assert len(_mfu_problems({"x": [{"mfu": 3.27}], "mfu_fp32": None, "m": {"mfu_used": 0.0}})) == 3
+
+
+def test_interleaving_alternates_peak_and_workload(monkeypatch):
+    """Each round measures the peak, then the workload — never all peaks first — and the MFU is
+    the ratio of the two medians."""
+    import dg3dlab.bench.mfu as mfu
+
+    calls, peaks, times = [], iter([10e9, 30e9, 20e9, 50e9, 40e9]), iter([0.5, 0.1, 0.3, 0.2, 0.4])
+
+    def fake_sampler(dtype, n=1024, repeat=3):
+        calls.append("make peak")
+        return lambda: calls.append("peak") or next(peaks)
+
+    def fake_time(fn):
+        fn()
+        return next(times)
+
+    monkeypatch.setattr(mfu, "peak_sampler", fake_sampler)
+    monkeypatch.setattr(mfu, "time_call", fake_time)
+    rec = mfu.interleaved_mfu(lambda: calls.append("work"), flops=1.5e9, rounds=5)
+    assert calls == ["make peak"] + ["peak", "work"] * 5
+    assert (rec["rounds"], rec["seconds_median"], rec["peak_flops_median"]) == (5, 0.3, 30e9)
+    assert rec["best_seconds"] == 0.1 and rec["seconds"] == [0.5, 0.1, 0.3, 0.2, 0.4]
+    assert rec["mfu"] == pytest.approx(1.5e9 / 0.3 / 30e9) and "mfu_error" not in rec
+
+
+def test_an_impossible_mfu_is_reported_as_an_error_not_a_number(monkeypatch):
+    """A workload "faster than the peak" (fake timers: MFU 2) comes out as None with the error, the
+    bench's training MFU as unknown, its target neither met nor missed, the summary and the
+    markdown as "measurement error"."""
+    import dg3dlab.bench.mfu as mfu
+    import dg3dlab.bench.models as bm
+    from dg3dlab.bench.suite import check_targets, format_markdown
+
+    monkeypatch.setattr(mfu, "peak_sampler", lambda dtype, n=1024, repeat=3: lambda: 1e9)
+    monkeypatch.setattr(mfu, "time_call", lambda fn: (fn(), 0.5)[1])
+    rec = mfu.interleaved_mfu(lambda: None, flops=1e9, rounds=3)       # 1e9 / 0.5 s / 1e9 = 2
+    assert rec["mfu"] is None and rec["mfu_error"] == MFU_ERROR == mfu.MFU_ERROR
+    assert mfu.mfu_value(0.0, 1.0, 1e9) == (None, mfu.MFU_NOT_POSITIVE)
+    assert mfu.mfu_value(1e9, 1.0, 1e9) == (1.0, None)                   # 1 itself is possible
+
+    monkeypatch.setenv("DG3DLAB_BF16", "0")
+    monkeypatch.setattr(bm, "_vae_step_fn", _tiny_step_fn)
+    monkeypatch.setattr(bm, "_dit_step_fn", _tiny_step_fn)
+    rows, out = bm.bench_training(quick=True, peak_n=64, rounds=3)
+    assert out["best"] is None and out["best_error"] == MFU_ERROR and _mfu_problems(out) == []
+    for d in out["per_model"].values():
+        assert d["mfu_fp32"] is None and d["mfu_fp32_error"] == MFU_ERROR and d["mfu_used"] is None
+
+    result = {"train_mfu": out["best"], "train_mfu_error": out["best_error"], "refine_seconds": 1.0,
+              "nn_match_ms": 3.0, "grid_decode_points_per_s": 2e6}
+    targets = check_targets(result)
+    assert targets["train_mfu"] == {"target": ">= 0.3", "value": None, "met": None, "error": MFU_ERROR}
+    assert targets["refine_seconds"]["met"] is True and "error" not in targets["refine_seconds"]
+    md = format_markdown({"rows": [], "matmul_peak_flops": {"fp32": 1e11, "bf16": 1e9}, "native_bf16": False,
+                          "training_precision": "fp32", "seconds": 1.0, "targets": targets})
+    assert "| `train_mfu` >= 0.3 | measurement error | n/a |" in md and "bf16 1 GFLOP/s (emulated)" in md
+
+
+@pytest.mark.parametrize("bf16, quick", [("0", True), ("0", False), ("1", True)])
+def test_every_mfu_the_training_bench_writes_lies_in_0_1_or_is_an_error(monkeypatch, bf16, quick):
+    """bench_training with small models and real timers, as JSON: every MFU in (0, 1] or None with
+    its error beside it; without native bf16 the bf16 step, where timed, is a row marked
+    "(emulated)" with no MFU; with it (forced), the bf16 MFU is interleaved with a bf16 peak."""
+    import json
+
+    import dg3dlab.bench.models as bm
+
+    monkeypatch.setenv("DG3DLAB_BF16", bf16)
+    monkeypatch.setattr(bm, "_vae_step_fn", _tiny_step_fn)
+    monkeypatch.setattr(bm, "_dit_step_fn", _tiny_step_fn)
+    rows, out = bm.bench_training(quick=quick, peak_n=512, rounds=3)
+    out = json.loads(json.dumps(out))                                  # as the bench JSON holds it
+    assert _mfu_problems(out) == []
+    assert out["best"] is None or 0 < out["best"] <= 1
+    for d in out["per_model"].values():
+        assert d["interleaved"]["fp32"]["rounds"] == 3 and len(d["interleaved"]["fp32"]["peak_flops"]) == 3
+        if bf16 == "0":
+            assert d["mfu_bf16"] is None and d["interleaved"]["bf16"] is None and "mfu_bf16_note" in d
+            assert d["precision_used"] == "fp32"
+        else:
+            assert d["interleaved"]["bf16"]["peak_dtype"] == "bfloat16" and d["precision_used"] == "bf16"
+    if bf16 == "0" and quick:
+        assert rows == []
+    else:
+        assert len(rows) == 2 and all(("(emulated)" in r.name) == (bf16 == "0") for r in rows)

@@ -109,7 +109,7 @@ def test_every_variant_trains(variant, smoke_vae, smoke_pairs, tmp_path):
     refiner, payload = build_refiner_from_checkpoint(result.checkpoint, smoke_vae[0])
     assert payload["variant"] == variant
     assert refiner.uses_image == (variant != "no-image")
-    assert refiner.path == ("noise" if variant == "cross-attn" else "data")
+    assert refiner.path == VARIANTS[variant].get("path", "data")
     assert refiner.pixel_aligned == (variant not in ("no-pixel", "no-image"))
     assert refiner.transport_anchors == (variant != "fixed-anchors")
     assert np.isfinite(result.history[-1]["train_loss"])

@@ -1,11 +1,13 @@
 """Model-level benchmarks: matmul peak, training-step MFU, refine latency, decoding, scaling.
 
 Every number comes with a baseline measured in the same run (fp32 for bf16 paths, the dense
-decode for the narrow-band one) and, for training, with the machine's own arithmetic limit:
-MFU = (FLOPs of one forward + backward, counted by ``torch.utils.flop_counter``) / step time /
-the best measured matmul rate of the same dtype. Models are the classroom presets, randomly
-initialised (speed does not depend on the weights), except refine, which uses the shipped
-checkpoints when they exist.
+decode for the narrow-band one) and, for training and the dense decode, with the machine's own
+arithmetic limit: MFU = (FLOPs of one call, counted by ``torch.utils.flop_counter``) / median
+seconds / median matmul rate of the same dtype, the matmul timed interleaved with the workload
+(:func:`dg3dlab.bench.mfu.interleaved_mfu`; above 1 it is a measurement error, stored as ``None``).
+Emulated bf16 gets no MFU: its matmul rate is a software path, not the machine's limit. Models
+are the classroom presets, randomly initialised (speed does not depend on the weights), except
+refine, which uses the shipped checkpoints when they exist.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import torch
 
 from dg3dlab.bench.common import BenchRow, best_of
+from dg3dlab.bench.mfu import MFU_NOT_POSITIVE, ROUNDS, interleaved_mfu
 
 
 def matmul_peak(dtype: torch.dtype, n: int = 2048, repeat: int = 5) -> float:
@@ -104,38 +107,62 @@ def _dit_step_fn(bf16: bool):
     return step, fwd_bwd
 
 
-def bench_training(quick: bool, peaks: dict[str, float]) -> tuple[list[BenchRow], dict]:
-    """Classroom VAE and DiT steps (batch 8, bf16 autocast as trained) vs fp32; MFU of each."""
+EMULATED_BF16_NOTE = ("emulated bf16: no MFU (its matmul rate is a software path, not the "
+                      "machine's arithmetic limit)")
+
+
+def bench_training(quick: bool, peak_n: int = 1024, rounds: int = ROUNDS) -> tuple[list[BenchRow], dict]:
+    """Classroom VAE and DiT steps (batch 8, bf16 autocast as trained) vs fp32, and the MFU of each
+    precision the machine computes natively, its step timed ``rounds`` times interleaved with an
+    n × n matmul peak of its dtype (``peak_n``; :func:`~dg3dlab.bench.mfu.interleaved_mfu`).
+    Emulated bf16 is timed (not in ``quick``) but gets no MFU: its row says "(emulated)"."""
     from dg3dlab.core.hardware import native_bf16, training_precision
 
     torch.set_flush_denormal(True)   # as TrainingRun does (denormals made DiT steps 4× slower)
     rows, mfu = [], {}
-    repeat = 2 if quick else 3
     emulated = not native_bf16("cpu")   # an emulated bf16 step took 13× an fp32 one: time one;
     # --quick skips it there (18 of its 50 s on an AVX2 EPYC); training does not use it anyway
     time_bf16 = not (quick and emulated)
+    used = training_precision("cpu", True)
     for name, make in (("VAE", _vae_step_fn), ("DiT", _dit_step_fn)):
-        t16 = None
-        if time_bf16:
-            step16, fb16 = make(True)
-            if not emulated:
-                step16()                                              # warm-up
-            t16 = best_of(step16, 1 if emulated else repeat)
         step32, fb32 = make(False)
-        step32()
-        t32 = best_of(step32, repeat)
         flops = count_flops(fb32)
+        t16, rec16 = None, None
+        if time_bf16:
+            step16, _ = make(True)
+            if emulated:
+                t16 = best_of(step16, 1)
+            else:
+                step16()                                              # warm-up
+                rec16 = interleaved_mfu(step16, flops, torch.bfloat16, peak_n, rounds)
+                t16 = rec16["best_seconds"]
+        step32()                                                      # warm-up
+        rec32 = interleaved_mfu(step32, flops, torch.float32, peak_n, rounds)
+        t32 = rec32["best_seconds"]
         if t16 is not None:
-            rows.append(BenchRow(f"{name} classroom train step, bf16 autocast", t16, "fp32", t32, 1))
-        used = training_precision("cpu", True)
-        mfu[name] = {"flops_per_step": flops, "bf16_seconds": t16, "fp32_seconds": t32,
-                     "mfu_bf16": None if t16 is None else flops / t16 / peaks["bf16"],
-                     "mfu_fp32": flops / t32 / peaks["fp32"], "precision_used": used}
-        mfu[name]["mfu_used"] = mfu[name][f"mfu_{used}"]
-    # The MFU that counts is the one of the precision training really uses on this machine: an
-    # emulated bf16 step can look "efficient" against an emulated (slow) bf16 peak yet be slower.
-    best = max(v["mfu_used"] for v in mfu.values())
-    return rows, {"per_model": mfu, "best": best}
+            rows.append(BenchRow(f"{name} classroom train step, bf16 autocast"
+                                 + (" (emulated)" if emulated else ""), t16, "fp32", t32, 1))
+        d = {"flops_per_step": flops, "bf16_seconds": t16, "fp32_seconds": t32,
+             "fp32_seconds_median": rec32["seconds_median"], "mfu_fp32": rec32["mfu"],
+             "mfu_bf16": None if rec16 is None else rec16["mfu"], "precision_used": used,
+             "mfu_rounds": rounds, "interleaved": {"fp32": rec32, "bf16": rec16}}
+        if "mfu_error" in rec32:
+            d["mfu_fp32_error"] = rec32["mfu_error"]
+        if rec16 is not None and "mfu_error" in rec16:
+            d["mfu_bf16_error"] = rec16["mfu_error"]
+        elif rec16 is None:
+            d["mfu_bf16_note"] = EMULATED_BF16_NOTE if t16 is not None else "bf16 not timed (emulated, quick)"
+        d["mfu_used"] = d[f"mfu_{used}"]
+        if d["mfu_used"] is None:
+            d["mfu_used_error"] = d.get(f"mfu_{used}_error", MFU_NOT_POSITIVE)
+        mfu[name] = d
+    # The MFU that counts is the one of the precision training really uses on this machine; a
+    # model whose MFU is a measurement error does not count, and with none left there is none.
+    valid = [v["mfu_used"] for v in mfu.values() if v["mfu_used"] is not None]
+    out = {"per_model": mfu, "best": max(valid) if valid else None, "rounds": rounds}
+    if not valid:
+        out["best_error"] = next(v["mfu_used_error"] for v in mfu.values())
+    return rows, out
 
 
 def _decoder_and_latent():
@@ -227,12 +254,14 @@ def bench_allocator(quick: bool) -> tuple[list[BenchRow], dict]:
     return rows, detail
 
 
-def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
-    """The classroom decoder on a dense 64³ grid: queries/s of the library's path against the
-    masked-SDPA reference and bf16, FLOPs per query and the arithmetic bound they imply
-    (fp32 matmul peak / FLOPs per query), and grid points resolved per second with the narrow
-    band (exact queries only near the surface; 128³ seeded by the 64³ one) at 64³ and 128³,
-    against the dense grid at the measured rate."""
+def bench_decode(quick: bool, peak_n: int = 1024, rounds: int = ROUNDS) -> tuple[list[BenchRow], dict]:
+    """The classroom decoder on a dense 64³ (``quick``: 32³) grid: queries/s of the library's path
+    against the masked-SDPA reference and bf16, FLOPs per query and the arithmetic bound they
+    imply (fp32 matmul peak / FLOPs per query) with the decode's MFU — the fp32 decode timed
+    ``rounds`` times interleaved with an fp32 ``peak_n``² matmul
+    (:func:`~dg3dlab.bench.mfu.interleaved_mfu`) — and grid points resolved per second with the
+    narrow band (exact queries only near the surface; 128³ seeded by the 64³ one) at 64³ and
+    128³, against the dense grid at the measured rate."""
     from dg3dlab.core.hardware import native_bf16
     from dg3dlab.geometry.grid import evaluate_grid_narrow_band, grid_points
 
@@ -241,12 +270,18 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
     pts = grid_points(32 if quick else 64).astype(np.float32)
     repeat = 1 if quick else 2
     fp32, bf16 = model.sdf_function(z, anchors), model.sdf_function(z, anchors, bf16=True)
-    t32 = best_of(lambda: fp32(pts), repeat)
+    # counted over the whole grid (a chunk's logits span only the tokens its queries read); the
+    # count is also the decode's warm-up
+    flops = count_flops(lambda: fp32(pts))
+    rec = interleaved_mfu(lambda: fp32(pts), flops, torch.float32, peak_n, rounds)
+    t32 = rec["best_seconds"]
     # emulated bf16 was 8× slower than fp32: timed on an eighth of the grid, scaled to all of it
-    sub = pts if native_bf16("cpu") else pts[:len(pts) // 8]
+    native = native_bf16("cpu")
+    sub = pts if native else pts[:len(pts) // 8]
     t16 = best_of(lambda: bf16(sub), repeat) * len(pts) / len(sub)
     res = round(len(pts) ** (1 / 3))
-    rows = [BenchRow(f"decoder {res}^3 dense queries, bf16", t16, "fp32", t32, len(pts))]
+    rows = [BenchRow(f"decoder {res}^3 dense queries, bf16" + ("" if native else " (emulated)"),
+                     t16, "fp32", t32, len(pts))]
     if local is not None:
         local.masked_reference = True
         try:
@@ -255,10 +290,9 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
             local.masked_reference = False
         rows.append(BenchRow(f"decoder {res}^3 dense queries, fp32 (k-NN logits gathered)", t32,
                              "masked SDPA over all M tokens", t_masked, len(pts)))
-    # counted over the whole grid: a chunk's logits span only the tokens its queries read
-    flops_per_query = count_flops(lambda: fp32(pts)) / len(pts)
+    flops_per_query = flops / len(pts)
     qps = len(pts) / min(t16, t32)
-    bound = peaks["fp32"] / flops_per_query
+    bound = rec["peak_flops_median"] / flops_per_query     # the peak measured beside the decode
     band = {}
     for r in ((64,) if quick else (64, 128)):
         fractions = []
@@ -269,10 +303,14 @@ def bench_decode(quick: bool, peaks: dict) -> tuple[list[BenchRow], dict]:
                         "grid_points_per_s": r ** 3 / seconds, "dense_seconds": dense_seconds}
         rows.append(BenchRow(f"decode a {r}^3 grid, narrow band ({fraction:.0%} queried)", seconds,
                              f"dense {r}^3 (the fp32 rate above)", dense_seconds, r ** 3))
-    return rows, {"queries_per_s": qps, "fp32_queries_per_s": len(pts) / t32,
-                  "flops_per_query": flops_per_query, "fp32_bound_queries_per_s": bound,
-                  "decode_mfu_fp32": len(pts) / t32 / bound, "narrow_band": band,
-                  "grid_points_per_s": max(b["grid_points_per_s"] for b in band.values())}
+    out = {"queries_per_s": qps, "fp32_queries_per_s": len(pts) / t32,
+           "fp32_queries_per_s_median": len(pts) / rec["seconds_median"],
+           "flops_per_query": flops_per_query, "fp32_bound_queries_per_s": bound,
+           "decode_mfu_fp32": rec["mfu"], "decode_mfu_rounds": rounds, "interleaved_fp32": rec,
+           "narrow_band": band, "grid_points_per_s": max(b["grid_points_per_s"] for b in band.values())}
+    if "mfu_error" in rec:
+        out["decode_mfu_fp32_error"] = rec["mfu_error"]
+    return rows, out
 
 
 def bench_refine(quick: bool) -> tuple[list[BenchRow], dict]:

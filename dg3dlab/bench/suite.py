@@ -13,11 +13,32 @@ import torch
 from dg3dlab.bench import models as bm
 from dg3dlab.bench.common import BenchRow, format_rows
 from dg3dlab.bench.kernels import run_bench
+from dg3dlab.bench.mfu import mfu_text
 
 # Grid decoding counts grid points resolved per second (best of 64³ / 128³, narrow band: the
 # mesh is the dense grid's); the decoder's own queries/s stand beside it with their fp32 bound.
 TARGETS = {"refine_seconds": ("<=", 2.0), "train_mfu": (">=", 0.30), "nn_match_ms": ("<=", 10.0),
            "grid_decode_points_per_s": (">=", 1e6)}
+
+
+def check_targets(result: dict) -> dict:
+    """Each of :data:`TARGETS` against ``result``: ``{"target", "value", "met"}``; a value that is
+    ``None`` is unknown (``met`` None), with the reason (``result[key + "_error"]``, e.g. an MFU
+    above 1) as ``error`` where there is one."""
+    out = {}
+    for k, (op, v) in TARGETS.items():
+        value = result.get(k)
+        out[k] = {"target": f"{op} {v:g}", "value": value,
+                  "met": None if value is None else (value <= v if op == "<=" else value >= v)}
+        if value is None and result.get(f"{k}_error"):
+            out[k]["error"] = result[f"{k}_error"]
+    return out
+
+
+def _target_value(t: dict) -> str:
+    if t.get("error"):
+        return "measurement error"
+    return "n/a" if t["value"] is None else f"{t['value']:.4g}"
 
 
 def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
@@ -41,10 +62,11 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
     bf16_n, bf16_repeat = (n, 5) if native_bf16("cpu") else (512, 1)
     peaks = {"fp32": bm.matmul_peak(torch.float32, n),
              "bf16": bm.matmul_peak(torch.bfloat16, bf16_n, bf16_repeat)}
-    say("training steps (VAE, DiT)")
-    train_rows, mfu = bm.bench_training(quick, peaks)
+    # MFUs divide by a peak timed interleaved with each workload (dg3dlab.bench.mfu), not by these
+    say("training steps (VAE, DiT), interleaved with the matmul peak")
+    train_rows, mfu = bm.bench_training(quick, peak_n=n)
     say("decoder throughput")
-    decode_rows, decode = bm.bench_decode(quick, peaks)
+    decode_rows, decode = bm.bench_decode(quick, peak_n=n)
     say("decoder: freed memory kept vs glibc's default allocator (fresh processes)")
     alloc_rows, allocator = bm.bench_allocator(quick)
     decode_rows += alloc_rows
@@ -61,7 +83,7 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
         "refine_seconds": refine.get("refine_seconds"),
         "refine_baseline_dense_seconds": refine.get("refine_dense_seconds"),
         "refine_stages_seconds": refine.get("stages"),
-        "train_mfu": mfu["best"], "train_detail": mfu["per_model"],
+        "train_mfu": mfu["best"], "train_mfu_rounds": mfu["rounds"], "train_detail": mfu["per_model"],
         "nn_match_ms": nn.seconds * 1e3, "nn_match_baseline_ms": nn.baseline_seconds * 1e3,
         "nn_match_baseline": nn.baseline,
         "grid_decode_queries_per_s": decode["queries_per_s"],
@@ -71,10 +93,9 @@ def run_full_bench(quick: bool = False, progress: bool = True) -> dict:
         "rows": [r.as_dict() for r in rows],
         "seconds": time.perf_counter() - t_start,
     }
-    result["targets"] = {k: {"target": f"{op} {v:g}", "value": result[k],
-                             "met": None if result[k] is None else
-                             (result[k] <= v if op == "<=" else result[k] >= v)}
-                         for k, (op, v) in TARGETS.items()}
+    if mfu["best"] is None:
+        result["train_mfu_error"] = mfu["best_error"]
+    result["targets"] = check_targets(result)
     return result
 
 
@@ -85,25 +106,31 @@ def format_summary(result: dict) -> str:
                                                         "baseline_seconds", "unit_count")})
                           for r in result["rows"]]), ""]
     peaks = result["matmul_peak_flops"]
-    lines.append(f"matmul peak: fp32 {peaks['fp32'] / 1e9:.0f} GFLOP/s, bf16 {peaks['bf16'] / 1e9:.3g} GFLOP/s "
-                 f"({result['threads']} threads); native bf16: {'yes' if result['native_bf16'] else 'no'}, "
-                 f"so training runs in {result['training_precision']}")
+    emulated = "" if result["native_bf16"] else " (emulated)"
+    lines.append(f"matmul peak at the start: fp32 {peaks['fp32'] / 1e9:.0f} GFLOP/s, bf16{emulated} "
+                 f"{peaks['bf16'] / 1e9:.3g} GFLOP/s ({result['threads']} threads); native bf16: "
+                 f"{'yes' if result['native_bf16'] else 'no'}, so training runs in {result['training_precision']}")
     for name, d in result["train_detail"].items():
         # against an emulated bf16 "peak" an MFU means nothing (it came out above 1): the time does
-        if d["mfu_bf16"] is None:
+        if d.get("bf16_seconds") is None:
             bf16 = "not timed (emulated)"
         elif result["native_bf16"]:
-            bf16 = f"{d['mfu_bf16']:.3f}"
+            bf16 = mfu_text(d["mfu_bf16"])
         else:
-            bf16 = f"emulated, {d.get('bf16_seconds') or float('nan'):.1f} s a step"
-        lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU bf16 {bf16}, "
-                     f"fp32 {d['mfu_fp32']:.3f} (training uses {d.get('precision_used', 'bf16')})")
+            bf16 = f"none (emulated, {d['bf16_seconds']:.1f} s a step)"
+        rounds = d.get("mfu_rounds")
+        how = f"; medians of {rounds} rounds, peak interleaved" if rounds else ""
+        lines.append(f"{name} step: {d['flops_per_step'] / 1e9:.1f} GFLOP, MFU fp32 {mfu_text(d['mfu_fp32'])}, "
+                     f"bf16 {bf16} (training uses {d.get('precision_used', 'bf16')}{how})")
     d = result.get("decode_detail")
     if d:
+        rec = d.get("interleaved_fp32")
+        beside = " timed beside it" if rec else ""
+        medians = f", medians of {rec['rounds']} rounds" if rec else ""
         lines.append(f"decoder: {d['fp32_queries_per_s'] / 1e3:.0f} k queries/s fp32, "
                      f"{d['flops_per_query'] / 1e3:.0f} kFLOP per query → arithmetic bound "
-                     f"{d['fp32_bound_queries_per_s'] / 1e3:.0f} k queries/s at the fp32 peak "
-                     f"(decode MFU {d['decode_mfu_fp32']:.2f}); narrow band: " +
+                     f"{d['fp32_bound_queries_per_s'] / 1e3:.0f} k queries/s at the fp32 peak{beside} "
+                     f"(decode MFU {mfu_text(d['decode_mfu_fp32'], 2)}{medians}); narrow band: " +
                      ", ".join(f"{r}^3 {b['grid_points_per_s'] / 1e6:.2f} M grid points/s "
                                f"({b['exact_fraction']:.0%} exact)" for r, b in d["narrow_band"].items()))
     if result["refine_stages_seconds"]:
@@ -112,8 +139,7 @@ def format_summary(result: dict) -> str:
         lines.append(f"scaling with {name}: log-log slope {d['loglog_slope']:.2f} over {d['values']}")
     lines.append(f"peak memory {result['peak_memory_mib']:.0f} MiB; {result['seconds']:.0f} s in all")
     for k, t in result["targets"].items():
-        v = t["value"]
-        lines.append(f"target {k} {t['target']}: {'n/a' if v is None else f'{v:.4g}'} "
+        lines.append(f"target {k} {t['target']}: {_target_value(t)} "
                      f"{'' if t['met'] is None else ('met' if t['met'] else 'NOT met')}")
     return "\n".join(lines)
 
@@ -127,7 +153,9 @@ def format_markdown(result: dict) -> str:
     lines = [f"`{result.get('command', 'dg3dlab bench')}` at commit {result.get('commit', '?')} on "
              f"{result.get('machine', '?')}: matmul peak fp32 "
              f"{result['matmul_peak_flops']['fp32'] / 1e9:.0f} GFLOP/s, bf16 "
-             f"{result['matmul_peak_flops']['bf16'] / 1e9:.3g} GFLOP/s; training runs in "
+             f"{result['matmul_peak_flops']['bf16'] / 1e9:.3g} GFLOP/s"
+             f"{'' if result.get('native_bf16', True) else ' (emulated)'} at the start (MFUs divide "
+             f"by a peak timed beside each workload); training runs in "
              f"{result['training_precision']}; {result['seconds']:.0f} s in all.", "",
              "| what | time | baseline (same run) | ratio |", "|---|---|---|---|"]
     for r in result["rows"]:
@@ -135,9 +163,8 @@ def format_markdown(result: dict) -> str:
                      f"| {r['speedup']:.2f}× |")
     lines += ["", "| target (this machine) | measured | met |", "|---|---|---|"]
     for k, t in result["targets"].items():
-        v = t["value"]
         met = "n/a" if t["met"] is None else ("yes" if t["met"] else "**no**")
-        lines.append(f"| `{k}` {t['target']} | {'n/a' if v is None else f'{v:.4g}'} | {met} |")
+        lines.append(f"| `{k}` {t['target']} | {_target_value(t)} | {met} |")
     return "\n".join(lines) + "\n"
 
 

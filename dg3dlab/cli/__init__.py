@@ -20,7 +20,7 @@ from dg3dlab.core.hardware import retain_freed_memory
 from dg3dlab.core.provenance import git_commit
 from dg3dlab.data.config import PAIR_PRESETS
 from dg3dlab.data.degrade import DEFAULT_DEGRADATION, DEGRADATIONS
-from dg3dlab.experiments.ablation import ABLATION_PRESETS
+from dg3dlab.experiments.ablation import ABLATION_PRESETS, PROTOCOLS
 from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.refiner.config import DIT_PRESETS, FLOW_TRAIN_PRESETS, VARIANTS
 from dg3dlab.refiner.flow import SAMPLERS
@@ -31,6 +31,9 @@ PAIR_PRESET_NAMES = tuple(PAIR_PRESETS)
 VAE_PRESET_NAMES = tuple(n for n in VAE_TRAIN_PRESETS if n in VAE_PRESETS)
 FLOW_PRESET_NAMES = tuple(n for n in FLOW_TRAIN_PRESETS if n in DIT_PRESETS)   # also the DiT preset
 ABLATION_PRESET_NAMES = tuple(ABLATION_PRESETS)
+
+# The --split choices of eval-vae and eval-flow.
+SPLITS = ("train", "heldout", "all")
 
 # Commands whose manifest records the commit they started from (read at once, cached).
 RECORDS_COMMIT_AT_START = ("train-vae", "train-flow", "ablate", "pairs")
@@ -120,15 +123,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_train_vae)
 
-    s = sub.add_parser("eval-vae", help="held-out metrics of a VAE checkpoint")
+    s = sub.add_parser("eval-vae", help="metrics of a VAE checkpoint on a pair folder (default: held-out pairs)")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom checkpoint")
-    s.add_argument("--data", default=None, help="a pair folder made by `dg3dlab pairs` (default: the checkpoint's, made if missing)")
+    s.add_argument("--data", default=None, metavar="DIR",
+                   help="any pair folder made by `dg3dlab pairs` (default: the checkpoint's, made if missing)")
+    s.add_argument("--split", choices=SPLITS, default="heldout",
+                   help="which pairs of the folder: train, heldout (default) or all")
     s.add_argument("--resolution", type=arg.grid_resolution, default=64,
                    help="marching-cubes grid of the decoded meshes (default: 64)")
     s.add_argument("--points", type=arg.positive_int, default=100_000,
                    help="surface and volume samples per metric (default: 100000)")
     s.add_argument("--max-shapes", type=arg.positive_int, default=None,
-                   help="evaluate only the first this many held-out shapes (default: all)")
+                   help="evaluate only the first this many shapes of the split (default: all)")
     s.add_argument("--device", default="cpu", type=arg.device, help="cpu (default) or cuda")
     s.add_argument("--workers", type=arg.positive_int, default=2,
                    help="processes for pair generation (when the pairs are made)")
@@ -177,14 +183,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_train_flow)
 
-    s = sub.add_parser("eval-flow", help="held-out metrics of a refiner checkpoint")
+    s = sub.add_parser("eval-flow", help="metrics of a refiner checkpoint on a pair folder (default: held-out pairs)")
     s.add_argument("--ckpt", default=None, help="default: the shipped classroom refiner")
-    s.add_argument("--data", default=None,
-                   help="a pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
+    s.add_argument("--data", default=None, metavar="DIR",
+                   help="any pair folder made by `dg3dlab pairs` (default: the VAE's, made if missing)")
+    s.add_argument("--split", choices=SPLITS, default="heldout",
+                   help="which pairs of the folder: train, heldout (default) or all")
     s.add_argument("--points", type=arg.positive_int, default=100_000,
                    help="surface and volume samples per metric (default: 100000)")
     s.add_argument("--max-shapes", type=arg.positive_int, default=None,
-                   help="evaluate only the first this many held-out shapes (default: all)")
+                   help="evaluate only the first this many shapes of the split (default: all)")
     s.add_argument("--workers", type=arg.positive_int, default=2,
                    help="processes for pair generation (when the pairs are made)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -210,6 +218,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=arg.positive_int, default=2,
                    help="processes for pair generation and for the row × seed runs "
                         "(the CPU threads are split between them)")
+    s.add_argument("--protocol", choices=sorted(PROTOCOLS), default=None,
+                   help="how rows meet the VAE's decoder: paper (the paper's global decoder, rows "
+                        "exactly the paper's; default VAE data_samples/checkpoints/vae_paper_decoder.pt) "
+                        "or local (the classroom VAE, every row decoded at its own target's anchors); "
+                        "default: the preset as configured")
+    s.add_argument("--test-data", default=None,
+                   help="an untouched pair folder for the final evaluation (all its pairs); "
+                        "default: the held-out split of --data")
+    s.add_argument("--eval-shapes", type=arg.positive_int, default=None,
+                   help="how many evaluation shapes (default: the preset's)")
+    s.add_argument("--noise-level", type=arg.noise_level, default=None,
+                   help="inference noise level of every row (default: the preset's, 0)")
+    s.add_argument("--guidance", type=arg.positive_float, default=None,
+                   help="inference guidance scale of every row (default: the preset's, 1)")
+    s.add_argument("--paper-inference", action="store_true",
+                   help="also evaluate `full` at the paper's inference settings (noise level 100, "
+                        "guidance 4) beside ours")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_ablate)
 
@@ -225,6 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-faces", type=arg.positive_int, default=2_000_000,
                    help="refuse an input with more faces than this (default: 2000000)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--json", action="store_true",
+                   help="print one JSON object: the output, its faces, the prompt, the seconds per stage and "
+                        "the input's out-of-distribution score and threshold")
     refine_options(s)
     s.set_defaults(func=cmd_refine)
 

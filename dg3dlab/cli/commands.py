@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 from dataclasses import replace
 from importlib.metadata import version
@@ -30,7 +31,8 @@ from dg3dlab.data.degrade import degrade
 from dg3dlab.data.pairs import generate_pairs
 from dg3dlab.data.report import degradation_table, write_table
 from dg3dlab.data.resolve import training_pairs
-from dg3dlab.data.samples import default_refiner_checkpoint, default_vae_checkpoint, export_samples
+from dg3dlab.data.samples import (default_paper_vae_checkpoint, default_refiner_checkpoint, default_vae_checkpoint,
+                                  export_samples)
 from dg3dlab.experiments.ablation import ABLATION_PRESETS, ROWS, known_rows, rewrite_report, run_ablation
 from dg3dlab.geometry.io import load_mesh, normalize_mesh, save_mesh
 from dg3dlab.metrics import compare_meshes
@@ -143,13 +145,13 @@ def cmd_train_vae(args) -> int:
 
 
 def cmd_eval_vae(args) -> int:
-    """Print a VAE checkpoint's held-out metrics; optionally a picture, and a record in its
-    manifest."""
+    """Print a VAE checkpoint's metrics on the pairs of ``--split`` of ``--data`` (default: the
+    held-out pairs of its own folder); optionally a picture, and a record in its manifest."""
     ckpt = Path(args.ckpt) if args.ckpt else default_vae_checkpoint()
     model, payload = build_vae_from_checkpoint(ckpt, device=args.device)
     root = training_pairs(payload["train_config"], args.data, args.workers,
-                          quiet=args.quiet or args.json, only_split="heldout")
-    report = evaluate_vae(model, root, resolution=args.resolution, n_points=args.points,
+                          quiet=args.quiet or args.json, only_split=_only_split(args.split))
+    report = evaluate_vae(model, root, split=args.split, resolution=args.resolution, n_points=args.points,
                           max_shapes=args.max_shapes, progress=not (args.quiet or args.json),
                           narrow_band=args.narrow_band,
                           keep_examples=args.preview_shapes if args.preview else 0,
@@ -164,11 +166,16 @@ def cmd_eval_vae(args) -> int:
         # the numbers when they differ from the defaults.
         command = recorded_command(args, {
             "--ckpt": ckpt, "--resolution": args.resolution, "--points": args.points,
-            "--max-shapes": args.max_shapes, "--narrow-band": args.narrow_band,
+            "--split": args.split if args.split != "heldout" else None, "--max-shapes": args.max_shapes, "--narrow-band": args.narrow_band,
             "--encodings": args.encodings if args.encodings > 1 else None, "--level": args.level})
         update_manifest(ckpt, {"eval": {"command": command, "commit": git_commit(),
                                         **report.as_json()}})
     return 0
+
+
+def _only_split(split: str) -> str | None:
+    """The split a pair folder made on the spot needs: only the held-out pairs for ``heldout``."""
+    return "heldout" if split == "heldout" else None
 
 
 def _load_vae(path: str | None, device: str):
@@ -219,17 +226,31 @@ def cmd_train_flow(args) -> int:
 
 
 def cmd_eval_flow(args) -> int:
-    """Print a refiner checkpoint's held-out metrics; optionally a record in its manifest."""
+    """Print a refiner checkpoint's metrics and out-of-distribution scores on the pairs of
+    ``--split`` of ``--data`` (default: the held-out pairs of its VAE's folder); optionally a
+    record in its manifest."""
     refiner, payload, vae, vae_payload, ckpt = _load_refiner(args.ckpt, args.vae, args.device)
     root = training_pairs(vae_payload["train_config"], args.data, args.workers,
-                          quiet=args.quiet or args.json, only_split="heldout")
-    report = evaluate_flow(refiner, vae, root, settings=_settings(args), max_shapes=args.max_shapes,
-                           n_points=args.points, progress=not (args.quiet or args.json))
+                          quiet=args.quiet or args.json, only_split=_only_split(args.split))
+    report = evaluate_flow(refiner, vae, root, split=args.split, settings=_settings(args),
+                           max_shapes=args.max_shapes, n_points=args.points,
+                           progress=not (args.quiet or args.json), refiner_checkpoint=ckpt)
     print(json.dumps(report.as_json()) if args.json else report.table())
     if args.record:
+        record = report.as_json()   # the manifest keeps the OOD summary, not every shape's score
+        record["ood"] = {k: v for k, v in record["ood"].items() if k != "per_shape"}
         update_manifest(ckpt, {"eval": {"command": recorded_command(args), "commit": git_commit(),
-                                        **report.as_json()}})
+                                        **record}})
     return 0
+
+
+def ablation_config(args):
+    """The preset's :class:`AblationConfig` with the options given on the command line."""
+    cfg = ABLATION_PRESETS[args.preset]
+    changes = {"protocol": args.protocol, "eval_shapes": args.eval_shapes,
+               "noise_level": args.noise_level, "guidance": args.guidance,
+               "paper_inference": args.paper_inference or None}
+    return replace(cfg, **{k: v for k, v in changes.items() if v is not None})
 
 
 def cmd_ablate(args) -> int:
@@ -252,16 +273,20 @@ def cmd_ablate(args) -> int:
         root, vae_ckpt = smoke_setup(out / "setup", progress=not args.quiet)
         vae, _ = build_vae_from_checkpoint(vae_ckpt, device=args.device)
     else:
-        vae, vae_payload, vae_ckpt = _load_vae(args.vae, args.device)
+        vae_path = args.vae or (default_paper_vae_checkpoint() if args.protocol == "paper" else None)
+        vae, vae_payload, vae_ckpt = _load_vae(vae_path, args.device)
         root = training_pairs(vae_payload["train_config"], args.data, args.workers, quiet=args.quiet)
-    summary = run_ablation(out, vae, root, ABLATION_PRESETS[args.preset], list(range(args.seeds)),
+    cfg = ablation_config(args)
+    summary = run_ablation(out, vae, root, cfg, list(range(args.seeds)),
                            rows, features="inception" if args.inception else "hog",
                            inception=args.inception, device=args.device, progress=not args.quiet,
-                           preset=args.preset, workers=args.workers)
+                           preset=args.preset, workers=args.workers, eval_data=args.test_data,
+                           eval_split=None)
     write_run_manifest(out, {
         "command": recorded_command(args),
         "commit": git_commit(), "preset": args.preset, "seeds": args.seeds, "rows": rows,
-        "workers": args.workers,
+        "workers": args.workers, "protocol": cfg.protocol or "as configured",
+        "evaluation": summary.get("evaluation"),
         "vae": relative_path(vae_ckpt), "vae_sha256": summary["vae_sha256"], "data": relative_path(root),
         "device": args.device, "seconds_this_call": round(time.perf_counter() - t0, 1),
         "machine": machine()})
@@ -278,13 +303,23 @@ def cmd_refine(args) -> int:
         raise UnsupportedFormatError(f"{out}: output format must be .obj, .ply, .stl, .off or .glb")
     mesh = load_mesh(args.input, max_faces=args.max_faces)
     image = load_image(args.image) if args.image else None
-    refiner, _, vae, _, _ = _load_refiner(args.ckpt, args.vae, args.device)
-    result = refine_mesh(refiner, vae, mesh, image, _settings(args), progress=not args.quiet)
+    refiner, _, vae, _, ckpt = _load_refiner(args.ckpt, args.vae, args.device)
+    result = refine_mesh(refiner, vae, mesh, image, _settings(args),
+                         progress=not (args.quiet or args.json), calibration=ckpt)
     save_mesh(result.refined, out)
     if args.preview:
         save_refine_preview(result, args.preview)
+    if result.ood.out_of_distribution:   # one line; the refinement is written all the same
+        print(f"dg3dlab: {result.ood.warning()}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"output": str(out), "faces": len(result.refined.faces),
+                          "prompt": result.image_source,
+                          "seconds": {k: round(v, 3) for k, v in result.seconds.items()},
+                          "ood": result.ood.as_json()}))
+        return 0
     times = ", ".join(f"{k} {v:.2f} s" for k, v in result.seconds.items())
-    print(f"{out}: {len(result.refined.faces)} faces (prompt: {result.image_source}; {times})")
+    print(f"{out}: {len(result.refined.faces)} faces (prompt: {result.image_source}; {times}); "
+          f"{result.ood.describe()}")
     return 0
 
 

@@ -38,6 +38,12 @@ def default_vae_checkpoint() -> Path:
     return samples_dir() / "checkpoints" / "vae_classroom.pt"
 
 
+def default_paper_vae_checkpoint() -> Path:
+    """The shipped classroom VAE with the paper's global decoder (the ``paper`` ablation
+    protocol's): ``<samples>/checkpoints/vae_paper_decoder.pt``."""
+    return samples_dir() / "checkpoints" / "vae_paper_decoder.pt"
+
+
 def default_refiner_checkpoint() -> Path:
     """The shipped classroom refiner (variant ``full``): ``<samples>/checkpoints/refiner_classroom.pt``."""
     return samples_dir() / "checkpoints" / "refiner_classroom.pt"

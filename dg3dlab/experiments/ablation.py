@@ -29,7 +29,10 @@ runs row × seed jobs in that many processes, the CPU's threads split between th
 
 from __future__ import annotations
 
+import ast
 import copy
+import functools
+import hashlib
 import json
 import os
 import time
@@ -40,27 +43,22 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import trimesh
 
-from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
-from dg3dlab.core.errors import CheckpointError, DataError
-from dg3dlab.data.pairs import PairDataset
-from dg3dlab.experiments.frechet import MultiViewFeatures, feature_extractor, multiview_fd
+from dg3dlab.core.errors import CheckpointError, UsageError
+from dg3dlab.experiments.frechet import MultiViewFeatures, feature_extractor
+from dg3dlab.experiments.heldout import HeldOutSet, refined_mesh
 from dg3dlab.experiments.report import PAPER_FID as PAPER_FID  # re-exported: the paper's column
 from dg3dlab.experiments.report import write_report
-from dg3dlab.geometry.grid import EmptySurfaceError
-from dg3dlab.geometry.sampling import sample_surface
-from dg3dlab.metrics import KEYS, Reference, metric_row, point_metrics
-from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS, VARIANTS, RefineSettings, variant_config
+from dg3dlab.refiner.config import DIT_PRESETS, FLOW_TRAIN_PRESETS, VARIANTS, variant_config
 from dg3dlab.refiner.latents import encode_pairs
 from dg3dlab.refiner.model import Refiner, build_refiner, build_refiner_from_checkpoint
-from dg3dlab.refiner.sampling import refine_latent
 from dg3dlab.refiner.train import set_scales, train_flow
-from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.vae.model import VecSetVAE
 
-ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot")
+ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot",
+        "diffusion")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
 SEED_FREE_ROWS = ("coarse", "no-train")   # run once; every seed reuses the first seed's result
 
@@ -69,6 +67,12 @@ def known_rows() -> tuple[str, ...]:
     """Every row a suite can run: the default ones, then any variant — read at call time, since a
     notebook may add a row of its own to ``VARIANTS``."""
     return ROWS + tuple(v for v in VARIANTS if v not in ROWS)
+
+
+#: protocol → the decoder the VAE must have
+PROTOCOLS = {"paper": "global", "local": "local"}
+#: rows whose flow starts from noise: under ``local`` they also see each token's anchor
+NOISE_START_PATHS = ("noise", "diffusion")
 
 
 @dataclass(frozen=True)
@@ -86,6 +90,17 @@ class AblationConfig:
                  Classroom: the paper's (cross-attention to a 64² prompt's patch tokens), as the
                  committed results/ablation-classroom was measured.
     transport_anchors: the flow state of every row (classroom: the paper's, tokens only).
+    protocol:      how every row meets the VAE's decoder (:data:`PROTOCOLS`); "" keeps the fields
+                   above as they are. ``paper``: a VAE with the paper's global decoder (blind to
+                   token order and anchors), tokens only, no pixel-aligned features — the paper's
+                   rows exactly. ``local``: the classroom VAE's local decoder, made fair to every
+                   row: each row's flow also moves the anchors to those of its *own* target
+                   (anchor transport on every path), and rows that start from noise get each
+                   token's anchor as a per-token input (``anchor_features``).
+    noise_level, guidance: inference settings of every row (ours: 0 and 1).
+    paper_noise_level, paper_guidance: the paper's inference settings (noise level 100 "in all
+                   experiments"; the paper gives no guidance scale, the official pipeline uses 4),
+                   with which ``full`` is evaluated a second time when ``paper_inference``.
     """
 
     flow_preset: str = "classroom"
@@ -107,6 +122,16 @@ class AblationConfig:
     pixel_aligned: bool = False
     transport_anchors: bool = False
     image_size: int = 64
+    protocol: str = ""
+    noise_level: int = 0
+    guidance: float = 1.0
+    paper_inference: bool = False
+    paper_noise_level: int = 100
+    paper_guidance: float = 4.0
+
+    def __post_init__(self):
+        if self.protocol not in PROTOCOLS and self.protocol != "":
+            raise UsageError(f"unknown protocol {self.protocol!r}; choose one of {', '.join(PROTOCOLS)}")
 
 
 ABLATION_PRESETS = {
@@ -118,77 +143,6 @@ ABLATION_PRESETS = {
 }
 
 
-# ------------------------------------------------------------------ the shared held-out set
-
-class HeldOutSet:
-    """The first ``eval_shapes`` held-out pairs, with what every row is compared against."""
-
-    def __init__(self, data_root, cfg: AblationConfig, extractor):
-        ds = PairDataset(data_root, "heldout")
-        if len(ds) == 0:
-            raise DataError(f"{data_root}: no held-out pairs to evaluate on")
-        self.cfg, self.extractor = cfg, extractor
-        self.pairs = [ds[i] for i in range(min(cfg.eval_shapes, len(ds)))]
-        self._fine_features = None
-        self._references = None
-        self.curve_pairs = self.pairs[:cfg.curve_shapes]
-        self.curve_fine = [sample_surface(p.fine_mesh, cfg.curve_points, seed=1) for p in self.curve_pairs]
-        self.curve_coarse_cd = float(np.mean([self._curve_cd(p.coarse_mesh, f)
-                                              for p, f in zip(self.curve_pairs, self.curve_fine)]))
-
-    @property
-    def fine_features(self) -> MultiViewFeatures:
-        """Multi-view render features of the fine shapes, computed on first use and kept."""
-        if self._fine_features is None:
-            self._fine_features = self._features([p.fine_mesh for p in self.pairs])
-        return self._fine_features
-
-    def _features(self, meshes) -> MultiViewFeatures:
-        return MultiViewFeatures.of(meshes, self.extractor, self.cfg.fd_resolution, self.cfg.fd_views)
-
-    def _curve_cd(self, mesh, fine) -> float:
-        if mesh is None:
-            return 0.5
-        s = sample_surface(mesh, self.cfg.curve_points, seed=0)
-        return point_metrics(s.points, s.normals, fine.points, fine.normals)["chamfer_l1"]
-
-    def evaluate(self, meshes: list) -> dict:
-        """Per-shape metric rows + FD of the row's meshes (None = empty decode) vs the fine ones."""
-        if self._references is None:   # the fine side, once for every row and seed
-            self._references = [Reference.of(p.fine_mesh, self.cfg.n_points, seed=i)
-                                for i, p in enumerate(self.pairs)]
-        rows = [metric_row(m, ref) for m, ref in zip(meshes, self._references)]
-        # An empty decode renders as background only: it must count, not vanish from the set.
-        safe = [m if m is not None else trimesh.Trimesh() for m in meshes]
-        fd = multiview_fd(self._features(safe), self.fine_features)
-        means = {k: float(np.mean([r[k] for r in rows])) for k in KEYS}
-        return {**means, "fd": fd.mean, "failures": sum(m is None for m in meshes),
-                "per_shape": rows, "fd_per_view": fd.per_view}
-
-    def curve_point(self, refiner: Refiner, vae: VecSetVAE, steps: int) -> float:
-        """Mean Chamfer-L1 of the refined curve shapes (cheap decode)."""
-        was_training = refiner.training
-        refiner.eval()
-        cds = []
-        for p, fine in zip(self.curve_pairs, self.curve_fine):
-            cds.append(self._curve_cd(refined_mesh(refiner, vae, p, steps, self.cfg.curve_resolution),
-                                      fine))
-        refiner.train(was_training)
-        return float(np.mean(cds))
-
-
-def refined_mesh(refiner: Refiner, vae: VecSetVAE, pair, steps: int, resolution: int):
-    """One held-out pair through the user's path (coarse surface → flow → decode); None if empty."""
-    settings = RefineSettings(steps=steps, resolution=resolution, seed=pair.index)
-    image = pair.image if refiner.uses_image else None
-    traj, anchors = refine_latent(refiner, vae, pair.coarse_points, pair.coarse_normals, image, settings)
-    try:
-        z, at = refiner.from_state(traj.final, anchors)
-        return decode_mesh(vae, z, resolution, at, settings.narrow_band)
-    except EmptySurfaceError:
-        return None
-
-
 # ------------------------------------------------------------------ one row × seed
 
 def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
@@ -198,7 +152,25 @@ def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
                    transport_anchors=cfg.transport_anchors)
     if cfg.image_size:
         base = replace(base, image_size=cfg.image_size)
-    return variant_config(base, "full" if row == "no-train" else row)
+    if cfg.protocol == "paper":
+        base = replace(base, transport_anchors=False, pixel_aligned=False)
+    elif cfg.protocol == "local":
+        base = replace(base, transport_anchors=True)
+    row_cfg = variant_config(base, "full" if row == "no-train" else row)
+    if cfg.protocol and hasattr(row_cfg, "anchor_features"):
+        row_cfg = replace(row_cfg, anchor_features=cfg.protocol == "local"
+                          and row_cfg.path in NOISE_START_PATHS)
+    return row_cfg
+
+
+def check_protocol(cfg: AblationConfig, vae: VecSetVAE) -> None:
+    """A :class:`UsageError` when the protocol needs a decoder the VAE does not have."""
+    want = PROTOCOLS.get(cfg.protocol)
+    if want and vae.config.decoder_attention != want:
+        hint = (" (data_samples/checkpoints/vae_paper_decoder.pt has it)" if want == "global" else
+                " (data_samples/checkpoints/vae_classroom.pt has it)")
+        raise UsageError(f"protocol {cfg.protocol!r} needs a VAE with a {want} decoder; this one "
+                         f"decodes {vae.config.decoder_attention}ly{hint}")
 
 
 def run_row(row: str, seed: int, cfg: AblationConfig, vae: VecSetVAE, data_root, held: HeldOutSet,
@@ -206,9 +178,9 @@ def run_row(row: str, seed: int, cfg: AblationConfig, vae: VecSetVAE, data_root,
     """Train (if the row trains) and evaluate one row × seed; the result dict of result.json."""
     folder.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    curve, train_seconds = [], 0.0
+    curve, train_seconds, extra = [], 0.0, {}
     if row == "coarse":
-        metrics = held.evaluate([p.coarse_mesh for p in held.pairs])
+        metrics, features = held.evaluate([p.coarse_mesh for p in held.pairs])
     else:
         fcfg = _row_flow_config(cfg, row, seed)
         if row == "no-train":
@@ -221,11 +193,40 @@ def run_row(row: str, seed: int, cfg: AblationConfig, vae: VecSetVAE, data_root,
             curve += [{"step": h["step"], "chamfer_l1": h["curve_chamfer_l1"]} for h in history]
             train_seconds = history[-1]["seconds"] if history else 0.0
         refiner.eval()
-        meshes = [refined_mesh(refiner, vae, p, cfg.sampler_steps, cfg.resolution) for p in held.pairs]
-        metrics = held.evaluate(meshes)
+        meshes = [refined_mesh(refiner, vae, p, cfg.sampler_steps, cfg.resolution, cfg.noise_level,
+                               cfg.guidance) for p in held.pairs]
+        metrics, features = held.evaluate(meshes)
+        if row == "full" and cfg.paper_inference:   # the same network at the paper's settings
+            meshes = [refined_mesh(refiner, vae, p, cfg.sampler_steps, cfg.resolution,
+                                   cfg.paper_noise_level, cfg.paper_guidance) for p in held.pairs]
+            extra["metrics_paper_inference"] = held.evaluate(meshes)[0]
+            extra["paper_inference"] = {"noise_level": cfg.paper_noise_level,
+                                        "guidance": cfg.paper_guidance}
+    # The render features, for intervals of FD / KID over shapes (a few MB: kept beside, not in
+    # result.json).
+    save_features(folder / "features.npz", features)
     return {"row": row, "seed": seed, "metrics": metrics, "curve": curve,
             "train_seconds": train_seconds, "seconds": time.perf_counter() - t0,
-            "curve_coarse_chamfer_l1": held.curve_coarse_cd}
+            "curve_coarse_chamfer_l1": held.curve_coarse_cd,
+            "inference": {"noise_level": cfg.noise_level, "guidance": cfg.guidance},
+            "eval_split": {"root": str(held.root), "split": held.split, "n_shapes": len(held.pairs)},
+            **extra}
+
+
+def save_features(path: Path, features) -> None:
+    """A row's multi-view render features (views × shapes × dims, float32) as an .npz, atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, features=np.asarray(features.features, np.float32),
+                                label=np.array(features.label))
+
+
+def load_features(path: Path):
+    """The :class:`MultiViewFeatures` :func:`save_features` wrote, or None if absent."""
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        return MultiViewFeatures(data["features"], str(data["label"]))
 
 
 def untrained_refiner(cfg: AblationConfig, fcfg, vae: VecSetVAE, data_root, device: str,
@@ -256,9 +257,64 @@ def _train_row(row, fcfg, cfg, vae, data_root, held, folder, device, progress) -
 
 # ------------------------------------------------------------------ the suite
 
-def _identity(cfg: AblationConfig, vae: VecSetVAE, data_root, feature_label: str) -> dict:
+# The modules whose code decides a row's numbers: a change to any (docstrings and comments
+# aside) makes every stored row stale.
+_CODE = ("refiner/config.py", "refiner/dit.py", "refiner/flow.py", "refiner/image_encoder.py",
+         "refiner/latents.py", "refiner/matching.py", "refiner/model.py", "refiner/sampling.py",
+         "refiner/train.py", "refiner/diffusion.py", "vae/autoencoding.py", "vae/model.py",
+         "nn/attention.py", "nn/embedding.py", "geometry/grid.py", "geometry/render.py",
+         "geometry/sampling.py", "geometry/sdf.py", "metrics.py", "core/training.py",
+         "experiments/ablation.py", "experiments/heldout.py", "experiments/frechet.py")
+
+
+def code_digest(sources: dict[str, str]) -> str:
+    """A digest of Python sources {name: text}: their syntax trees with every docstring dropped
+    (comments never reach the tree), so prose edits keep the digest and code edits change it."""
+    h = hashlib.sha256()
+    for name in sorted(sources):
+        tree = ast.parse(sources[name])
+        for node in ast.walk(tree):
+            body = getattr(node, "body", None)
+            if isinstance(body, list) and body and isinstance(body[0], ast.Expr) \
+                    and isinstance(getattr(body[0], "value", None), ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                node.body = body[1:] or [ast.Pass()]
+        h.update(name.encode() + ast.dump(tree).encode())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=None)
+def code_version() -> str:
+    """:func:`code_digest` of the code that computes a row (:data:`_CODE`)."""
+    root = Path(__file__).resolve().parents[1]
+    return code_digest({name: (root / name).read_text() for name in _CODE if (root / name).exists()})
+
+
+def _folder_digest(root) -> dict:
+    """Where pairs come from, as a row's numbers depend on it: the folder, its seed and config."""
+    manifest = json.loads((Path(root) / "manifest.json").read_text())
+    return {"root": str(Path(root).resolve()), "seed": manifest.get("seed"),
+            "config_digest": manifest.get("config_digest"), "n": manifest.get("n")}
+
+
+def _identity(cfg: AblationConfig, vae: VecSetVAE, data_root, feature_label: str,
+              eval_data=None, eval_split: str | None = "heldout") -> dict:
+    """What every row of a suite shares and its numbers depend on."""
     return {"config": asdict(cfg), "vae_sha256": weights_digest(vae),
-            "data": str(Path(data_root).resolve()), "features": feature_label}
+            "data": _folder_digest(data_root), "features": feature_label,
+            "eval": {**_folder_digest(eval_data or data_root),
+                     "split": eval_split if eval_data is not None else "heldout"},
+            "code_version": code_version()}
+
+
+def row_identity(identity: dict, cfg: AblationConfig, row: str) -> dict:
+    """A row's whole key: the suite's identity plus the row's own flow-training config and DiT
+    (the seed is the folder's name); a stored row with another key is stale."""
+    if row == "coarse":
+        return {**identity, "row": row}
+    fcfg = {k: v for k, v in asdict(_row_flow_config(cfg, row, 0)).items() if k != "seed"}
+    return {**identity, "row": row, "flow_config": fcfg,
+            "dit_config": asdict(DIT_PRESETS[cfg.dit_preset])}
 
 
 def rewrite_report(out) -> dict:
@@ -277,10 +333,15 @@ def rewrite_report(out) -> dict:
 def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: list[int],
                  rows: list[str] = list(ROWS), features: str = "hog", inception=None,
                  device: str = "cpu", progress: bool = True, preset: str | None = None,
-                 on_result=None, workers: int = 1) -> dict:
+                 on_result=None, workers: int = 1, eval_data=None,
+                 eval_split: str | None = "heldout") -> dict:
     """Run (or resume) every row × seed and write the report; returns the ablation.json dict.
 
-    A row × seed whose ``result.json`` exists with the same identity is reused; a row of
+    ``eval_data``: a pair folder used only for the final evaluation (an untouched test split;
+    ``eval_split`` None: all its pairs); by default the held-out split of ``data_root``.
+    A row × seed whose ``result.json`` exists with the same key (:func:`row_identity`: every
+    config, the VAE, both pair folders, the code version) is reused, one with another key is
+    stale and recomputed (its half-trained state dropped); a row of
     :data:`SEED_FREE_ROWS` runs for the first seed only. ``workers`` > 1: that many processes
     (spawned), each with its share of the CPU threads. ``on_result`` (row, seed) is called after
     each new result — e.g. to stop a run half-way in a test.
@@ -295,8 +356,10 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     out.mkdir(parents=True, exist_ok=True)
     extractor = feature_extractor(features, inception, device)
     vae = vae.to(device).eval()
-    identity = _identity(cfg, vae, data_root, extractor.label)
-    results = {(r, s): _stored(out, r, s, identity) for r in rows for s in seeds}
+    check_protocol(cfg, vae)
+    identity = _identity(cfg, vae, data_root, extractor.label, eval_data, eval_split)
+    results = {(r, s): _stored(out, r, s, row_identity(identity, cfg, r), progress)
+               for r in rows for s in seeds}
     # Trained rows first: the long jobs start early and the pool ends evenly.
     todo = sorted(((r, s) for (r, s), res in results.items() if res is None
                    and not (r in SEED_FREE_ROWS and s != seeds[0])),
@@ -314,8 +377,9 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
             on_result(row, seed)
 
     job = dict(cfg=cfg, data_root=str(data_root), out=str(out), identity=identity, device=device)
+    evaluation = dict(eval_data=None if eval_data is None else str(eval_data), eval_split=eval_split)
     if workers <= 1 or len(todo) <= 1:
-        held = HeldOutSet(data_root, cfg, extractor) if todo else None
+        held = HeldOutSet(data_root, cfg, extractor, eval_data, eval_split) if todo else None
         for row, seed in todo:
             if bar is not None:
                 bar.set_postfix_str(f"{row} seed {seed}")
@@ -331,7 +395,7 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
         threads = max(1, torch.get_num_threads() // workers)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
                                  initargs=(copy.deepcopy(vae).cpu(), features, inception, threads)) as pool:
-            futures = {pool.submit(_worker_job, row, seed, **job): (row, seed) for row, seed in todo}
+            futures = {pool.submit(_worker_job, row, seed, **job, **evaluation): (row, seed) for row, seed in todo}
             try:
                 for fut in as_completed(futures):
                     finished(*futures[fut], fut.result())
@@ -353,31 +417,34 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     return write_report(out, results, rows, seeds, cfg, identity, preset)
 
 
-def _stored(out: Path, row: str, seed: int, identity: dict) -> dict | None:
-    """The finished result of a row × seed made with this identity, or None."""
-    path = out / "runs" / f"{row}-s{seed}" / "result.json"
-    if path.exists():
-        stored = json.loads(path.read_text())
-        if _with_new_fields(stored.get("identity"), identity) == identity:
-            return stored
-    return None
-
-
-def _with_new_fields(stored: dict | None, identity: dict) -> dict | None:
-    """A stored identity with the config fields added since it was written filled in at their
-    defaults: each such field (``pixel_aligned``, ``transport_anchors``, ``image_size``) was added
-    with the default that reproduces what ran before it existed."""
-    if not stored or "config" not in stored:
+def _stored(out: Path, row: str, seed: int, identity: dict, progress: bool = False) -> dict | None:
+    """The finished result of a row × seed made with this key, or None. A result or training
+    state made with another key is stale: the training files go (the row retrains) and a line
+    says which parts of the key changed."""
+    folder = out / "runs" / f"{row}-s{seed}"
+    path = folder / "result.json"
+    stored = json.loads(path.read_text()) if path.exists() else None
+    if stored is not None and stored.get("identity") == identity:
         return stored
-    defaults = asdict(AblationConfig())
-    missing = {k: defaults[k] for k in identity["config"] if k not in stored["config"]}
-    return {**stored, "config": {**stored["config"], **missing}}
+    if stored is not None or (folder / "refiner.state.pt").exists():
+        old = (stored or {}).get("identity") or {}
+        changed = sorted(k for k in set(old) | set(identity) if old.get(k) != identity.get(k))
+        if stored is not None and progress:
+            print(f"ablate: {folder.name}: stored with another {', '.join(changed) or 'key'}; "
+                  "recomputing", flush=True)
+        if stored is not None:   # a finished stale row: its checkpoint must not be resumed
+            for name in ("refiner.pt", "refiner.state.pt", "refiner.history.json", "features.npz"):
+                (folder / name).unlink(missing_ok=True)
+    return None
 
 
 def _run_and_store(row, seed, vae, held, cfg, data_root, out, identity, device, progress) -> dict:
     folder = Path(out) / "runs" / f"{row}-s{seed}"
+    fine = Path(out) / "fine_features.npz"
+    if not fine.exists():   # the target of every row's FD / KID, for their intervals
+        save_features(fine, held.fine_features)
     result = {**run_row(row, seed, cfg, vae, data_root, held, folder, device, progress),
-              "identity": identity}
+              "identity": row_identity(identity, cfg, row)}
     atomic_write_text(folder / "result.json", json.dumps(result, indent=1))
     return result
 
@@ -407,10 +474,11 @@ def _exit_with_parent(poll_seconds: float = 0.5) -> None:
     threading.Thread(target=watch, daemon=True, name="exit-with-parent").start()
 
 
-def _worker_job(row, seed, cfg, data_root, out, identity, device) -> dict:
+def _worker_job(row, seed, cfg, data_root, out, identity, device, eval_data, eval_split) -> dict:
     w = _WORKER
     if w["held"] is None:
         w["vae"] = w["vae"].to(device)
-        w["held"] = HeldOutSet(data_root, cfg, feature_extractor(w["features"], w["inception"], device))
+        w["held"] = HeldOutSet(data_root, cfg, feature_extractor(w["features"], w["inception"], device),
+                               eval_data, eval_split)
     return _run_and_store(row, seed, w["vae"], w["held"], cfg, data_root, out, identity, device,
                           progress=False)

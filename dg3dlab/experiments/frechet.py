@@ -19,7 +19,12 @@ Two feature extractors:
   and is never labelled FID; values are on another scale.
 
 With few shapes per set the covariances are rank-deficient and FD is biased upward; compare
-rows evaluated on the same shapes only.
+rows evaluated on the same shapes only. Beside it, per view and averaged the same way, the
+kernel distance KID (Bińkowski et al. 2018): the unbiased estimate of the squared MMD with the
+cubic polynomial kernel k(a, b) = (a·b / D + 1)³. Its expectation is 0 for two sets drawn from
+one distribution at any set size, which FD's is not; on HOG features it is labelled **KID-HOG**,
+on Inception features KID. Intervals over shapes for either come from
+:func:`dg3dlab.experiments.stats.bootstrap_set_difference` with :func:`multiview_difference_fn`.
 """
 
 from __future__ import annotations
@@ -72,6 +77,42 @@ def frechet_distance_of_features(fa: np.ndarray, fb: np.ndarray) -> float:
     cross = np.linalg.svd(a @ b.T, compute_uv=False).sum()
     diff = mu_a - mu_b
     return float(max(diff @ diff + (a * a).sum() + (b * b).sum() - 2 * cross, 0.0))
+
+
+def polynomial_kernel(x: np.ndarray, y: np.ndarray, degree: int = 3, gamma: float | None = None,
+                      coef0: float = 1.0) -> np.ndarray:
+    """(γ x·yᵀ + coef0)^degree for (M, D) and (N, D) features → (M, N); γ = 1/D by default."""
+    if gamma is None:
+        gamma = 1.0 / x.shape[1]
+    return (gamma * (x @ y.T) + coef0) ** degree
+
+
+def kernel_inception_distance(x: np.ndarray, y: np.ndarray, degree: int = 3,
+                              gamma: float | None = None, coef0: float = 1.0) -> float:
+    """KID: the unbiased estimate of MMD² between (M, D) and (N, D) features (Bińkowski et al.
+    2018) with the polynomial kernel k(a, b) = (γ a·b + coef0)^degree, γ = 1/D by default::
+
+        Σ_{i≠j} k(x_i, x_j) / M(M−1) + Σ_{i≠j} k(y_i, y_j) / N(N−1) − 2 Σ_{i,j} k(x_i, y_j) / MN
+
+    The diagonal terms k(x_i, x_i) are left out, which is what makes it unbiased: its
+    expectation is the population MMD² (0 for one distribution) at any M, N ≥ 2, so a value may
+    come out slightly negative and is returned as it is, not clipped. The whole sets are used
+    (the reference implementation averages over subsets of 1000, which small sets do not have).
+    """
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1]:
+        raise ValueError(f"KID needs (M, D) and (N, D) features, got {x.shape} and {y.shape}")
+    m, n = len(x), len(y)
+    if m < 2 or n < 2:
+        raise ValueError(f"KID needs at least 2 samples per set, got {m} and {n}")
+    if gamma is None:
+        gamma = 1.0 / x.shape[1]
+    kxx = polynomial_kernel(x, x, degree, gamma, coef0)
+    kyy = polynomial_kernel(y, y, degree, gamma, coef0)
+    kxy = polynomial_kernel(x, y, degree, gamma, coef0)
+    within_x = (kxx.sum() - np.trace(kxx)) / (m * (m - 1))
+    within_y = (kyy.sum() - np.trace(kyy)) / (n * (n - 1))
+    return float(within_x + within_y - 2 * kxy.mean())
 
 
 # ------------------------------------------------------------------ rendering
@@ -154,18 +195,109 @@ class MultiViewFeatures:
         per_shape = [extractor(render_views(m, resolution, n_views)) for m in meshes]  # N × (V, D)
         return cls(np.stack(per_shape, axis=1), extractor.label)
 
+    @property
+    def n_shapes(self) -> int:
+        """N, the number of shapes (the features' second axis)."""
+        return self.features.shape[1]
+
+    def subset(self, idx) -> "MultiViewFeatures":
+        """The features of shapes ``idx`` (repeats allowed, as a bootstrap resample draws them)."""
+        return MultiViewFeatures(self.features[:, np.asarray(idx)], self.label)
+
+
+def kid_label_of(fd_label: str) -> str:
+    """The KID's name on the same features: FD-HOG → KID-HOG, FID → KID."""
+    return {"FID": "KID"}.get(fd_label, fd_label.replace("FD", "KID"))
+
 
 @dataclass
 class FDResult:
     """A multi-view Fréchet distance: the mean over views, each view's value and its label
-    (FD-HOG or FID)."""
+    (FD-HOG or FID); beside it the multi-view KID on the same features (``kid`` the mean over
+    views, ``kid_per_view``; None and empty when a set has fewer than 2 shapes or KID was not
+    asked for), named by :attr:`kid_label`."""
 
     mean: float
     per_view: list[float] = field(default_factory=list)
     label: str = "FD-HOG"
+    kid: float | None = None
+    kid_per_view: list[float] = field(default_factory=list)
+
+    @property
+    def kid_label(self) -> str:
+        """KID-HOG on HOG features, KID on Inception features."""
+        return kid_label_of(self.label)
 
 
-def multiview_fd(a: MultiViewFeatures, b: MultiViewFeatures) -> FDResult:
-    """Mean over views of the Fréchet distance between the two sets' features of that view."""
+def multiview_kid(a: MultiViewFeatures, b: MultiViewFeatures) -> tuple[float, list[float]]:
+    """Mean over views of the KID between the two sets' features of that view, and each view's
+    value (at least 2 shapes per set)."""
+    per_view = [kernel_inception_distance(fa, fb) for fa, fb in zip(a.features, b.features)]
+    return float(np.mean(per_view)), per_view
+
+
+def multiview_fd(a: MultiViewFeatures, b: MultiViewFeatures, kid: bool = True) -> FDResult:
+    """Mean over views of the Fréchet distance between the two sets' features of that view, and
+    (``kid``, when both sets have at least 2 shapes) the mean over views of their KID."""
     per_view = [frechet_distance_of_features(fa, fb) for fa, fb in zip(a.features, b.features)]
-    return FDResult(float(np.mean(per_view)), per_view, a.label)
+    result = FDResult(float(np.mean(per_view)), per_view, a.label)
+    if kid and a.n_shapes >= 2 and b.n_shapes >= 2:
+        result.kid, result.kid_per_view = multiview_kid(a, b)
+    return result
+
+
+def _centred(g: np.ndarray) -> np.ndarray:
+    """H G H for a batch of (n, n) Gram matrices, H = I − 11ᵀ/n: the Gram of centred features."""
+    return g - g.mean(-1, keepdims=True) - g.mean(-2, keepdims=True) + g.mean((-2, -1), keepdims=True)
+
+
+def multiview_difference_fn(row: MultiViewFeatures, ref: MultiViewFeatures,
+                            target: MultiViewFeatures, metric: str = "fd"):
+    """``fn(idx) -> (row_value, ref_value)`` for
+    :func:`dg3dlab.experiments.stats.bootstrap_set_difference`: the multi-view ``metric``
+    (``fd`` or ``kid``) of the row's and of the reference row's shapes ``idx`` against the
+    target's (the fine shapes') same shapes ``idx``. All three hold the same N shapes in the
+    same order.
+
+    Both metrics depend on the features only through dot products, so the per-view Gram
+    matrices of the 3N feature vectors (for FD after subtracting the target's mean, which FD
+    does not see and which keeps the sums well conditioned; for KID the kernel matrix itself)
+    are formed once, and a resample costs O(V n³) whatever the feature size: the same values as
+    :func:`multiview_fd` / :func:`multiview_kid` on ``subset(idx)``, to rounding.
+    """
+    if not row.n_shapes == ref.n_shapes == target.n_shapes:
+        raise ValueError(f"row, reference and target hold {row.n_shapes}, {ref.n_shapes} and "
+                         f"{target.n_shapes} shapes: they must be the same shapes")
+    if metric not in ("fd", "kid"):
+        raise ValueError(f"unknown metric {metric!r} (fd or kid)")
+    n = target.n_shapes
+    stacked = np.concatenate([row.features, ref.features, target.features], axis=1).astype(np.float64)
+    if metric == "fd":
+        stacked -= target.features.mean(1, keepdims=True)
+    gram = np.stack([f @ f.T for f in stacked])                          # (V, 3N, 3N)
+    if metric == "kid":
+        gram = (gram / stacked.shape[2] + 1.0) ** 3       # the polynomial kernel at KID's defaults
+    t_off = 2 * n
+
+    def block(idx_a, idx_b):
+        return gram[:, idx_a[:, None], idx_b[None, :]]                    # (V, k, k)
+
+    def value(p_idx, t_idx):
+        k = len(p_idx)
+        if metric == "kid":
+            if k < 2:
+                raise ValueError("KID needs at least 2 shapes")
+            kpp, ktt, kpt = block(p_idx, p_idx), block(t_idx, t_idx), block(p_idx, t_idx)
+            within = lambda m: (m.sum((1, 2)) - np.trace(m, axis1=1, axis2=2)) / (k * (k - 1))  # noqa: E731
+            return float(np.mean(within(kpp) + within(ktt) - 2 * kpt.mean((1, 2))))
+        gpp, gtt, gpt = block(p_idx, p_idx), block(t_idx, t_idx), block(p_idx, t_idx)
+        mean_gap = gpp.mean((1, 2)) - 2 * gpt.mean((1, 2)) + gtt.mean((1, 2))
+        scale = max(k - 1, 1)
+        spread = (np.trace(_centred(gpp), axis1=1, axis2=2) + np.trace(_centred(gtt), axis1=1, axis2=2)) / scale
+        cross = np.linalg.svd(_centred(gpt), compute_uv=False).sum(1) / scale
+        return float(np.mean(np.maximum(mean_gap + spread - 2 * cross, 0.0)))
+
+    def fn(idx) -> tuple[float, float]:
+        idx = np.asarray(idx, np.intp)
+        return value(idx, idx + t_off), value(idx + n, idx + t_off)
+    return fn

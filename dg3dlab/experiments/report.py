@@ -17,10 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
+from dg3dlab.experiments.frechet import polynomial_kernel
+from dg3dlab.experiments.stats import bootstrap_set_difference, paired_bootstrap
 from dg3dlab.metrics import KEYS, LABELS
 
 METRICS = KEYS + ("fd",)
-LOWER_IS_BETTER = {"chamfer_l1", "chamfer_l2", "fd"}
+LOWER_IS_BETTER = {"chamfer_l1", "chamfer_l2", "fd", "kid"}
+REFERENCE_ROW = "full"
+N_BOOT = 1000          # bootstrap resamples of the per-shape intervals (and 500 for KID's)
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
 PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
@@ -54,20 +58,92 @@ def _mean_curve(curves: list[list[dict]]) -> list[dict]:
     return out
 
 
+def _per_shape_mean(rs: list[dict], key: str, metrics: str = "metrics") -> np.ndarray:
+    """A row's per-shape values of ``key``, averaged over its seeds (shape-paired with any row)."""
+    return np.mean([[shape[key] for shape in r[metrics]["per_shape"]] for r in rs], axis=0)
+
+
+def _interval_dict(interval) -> dict:
+    return {"estimate": interval.estimate, "low": interval.low, "high": interval.high,
+            "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n}
+
+
+class _KernelKID:
+    """KID of a row's renders against the fine renders on any resample of the shapes, from kernel
+    matrices computed once (views × seeds): a resample is an index gather, so 500 resamples of
+    a 40-shape, 20-view, 3-seed row take about a second instead of minutes."""
+
+    def __init__(self, row_features: list[np.ndarray], fine: np.ndarray):
+        # row_features: per seed (V, N, D); fine: (V, N, D)
+        self.kxx = [[polynomial_kernel(f[v], f[v]) for v in range(len(f))] for f in row_features]
+        self.kxy = [[polynomial_kernel(f[v], fine[v]) for v in range(len(f))] for f in row_features]
+        self.kyy = [polynomial_kernel(fine[v], fine[v]) for v in range(len(fine))]
+
+    def __call__(self, idx: np.ndarray) -> float:
+        n = len(idx)
+        off = ~np.eye(n, dtype=bool)   # i ≠ j by position: a repeated shape still counts once per draw
+        values = []
+        for kxx, kxy in zip(self.kxx, self.kxy):
+            per_view = [kxx[v][np.ix_(idx, idx)][off].mean() + self.kyy[v][np.ix_(idx, idx)][off].mean()
+                        - 2 * kxy[v][np.ix_(idx, idx)].mean() for v in range(len(kxx))]
+            values.append(np.mean(per_view))
+        return float(np.mean(values))
+
+
+def compare_to_reference(results: dict, rows: list[str], seeds: list[int], features=None,
+                         n_boot: int = N_BOOT) -> dict:
+    """Per row, the paired difference against ``full`` of every per-shape metric (seeds averaged
+    per shape first) with its 95 % bootstrap interval over shapes; and of KID when the render
+    features are given (``features`` {(row, seed) or "fine": (V, N, D) array}). A row "differs"
+    from ``full`` on a metric only where its interval excludes 0."""
+    if REFERENCE_ROW not in rows:
+        return {}
+    ref = [results[(REFERENCE_ROW, s)] for s in seeds]
+    out = {}
+    ref_kid = None
+    if features is not None and "fine" in features and features["fine"].shape[1] >= 3:
+        ref_kid = _KernelKID([features[(REFERENCE_ROW, s)] for s in seeds], features["fine"])
+    for row in rows:
+        if row == REFERENCE_ROW:
+            continue
+        rs = [results[(row, s)] for s in seeds]
+        diffs = {k: _interval_dict(paired_bootstrap(_per_shape_mean(rs, k), _per_shape_mean(ref, k),
+                                                    n_boot=n_boot)) for k in KEYS}
+        if ref_kid is not None and all((row, s) in features for s in seeds):
+            row_kid = _KernelKID([features[(row, s)] for s in seeds], features["fine"])
+            n = features["fine"].shape[1]
+            diffs["kid"] = _interval_dict(bootstrap_set_difference(
+                lambda idx: (row_kid(idx), ref_kid(idx)), n, n_boot=min(n_boot, 500)))
+        out[row] = diffs
+    return out
+
+
 def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
-                       preset: str | None) -> dict:
+                       preset: str | None, features=None) -> dict:
     """The ablation.json dict of ``results`` {(row, seed): result}: per row every metric's mean,
     sample std and per-seed values, failures, the mean curve, times, steps to target and the
     paper's FID; then the efficiency target and the steps-to-target ratios (or lower bounds)."""
     any_result = next(iter(results.values()))
     target = (1 - cfg.improvement) * any_result["curve_coarse_chamfer_l1"]
+    metrics = METRICS + (("kid",) if all("kid" in r["metrics"] for r in results.values()) else ())
+    versus = compare_to_reference(results, rows, seeds, features)
     out_rows = []
     for row in rows:
         rs = [results[(row, s)] for s in seeds]
         hits = [steps_to_target(r["curve"], target) for r in rs] if rs[0]["curve"] else []
+        extra = {}
+        if all("metrics_paper_inference" in r for r in rs):   # full at the paper's settings
+            paper = [r["metrics_paper_inference"] for r in rs]
+            extra["paper_inference"] = {
+                "settings": rs[0]["paper_inference"],
+                "metrics": {k: _stats([m[k] for m in paper]) for k in metrics if k in paper[0]},
+                "vs_ours": {k: _interval_dict(paired_bootstrap(
+                    _per_shape_mean(rs, k, "metrics_paper_inference"), _per_shape_mean(rs, k)))
+                    for k in KEYS}}
         out_rows.append({
-            "name": row, "seeds": list(seeds),
-            "metrics": {k: _stats([r["metrics"][k] for r in rs]) for k in METRICS},
+            "name": row, "seeds": list(seeds), **extra,
+            "vs_full": versus.get(row),
+            "metrics": {k: _stats([r["metrics"][k] for r in rs]) for k in metrics},
             "failures": int(sum(r["metrics"]["failures"] for r in rs)),
             "curve": _mean_curve([r["curve"] for r in rs]),
             "train_seconds": float(np.mean([r["train_seconds"] for r in rs])),
@@ -92,6 +168,9 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
             lower_bounds[f"{other}/full"] = float(np.mean([cfg.steps if h is None else h for h in hits])) / b
     return {"preset": preset, "config": identity["config"], "vae_sha256": identity["vae_sha256"],
             "data": identity["data"], "fd_label": identity["features"], "seeds": list(seeds),
+            "protocol": identity["config"].get("protocol") or "as configured",
+            "evaluation": any_result.get("eval_split"), "inference": any_result.get("inference"),
+            "code_version": identity.get("code_version"), "metric_keys": list(metrics),
             "rows": out_rows,
             "efficiency": {"target_chamfer_l1": target, "improvement": cfg.improvement,
                            "curve_coarse_chamfer_l1": any_result["curve_coarse_chamfer_l1"],
@@ -104,21 +183,63 @@ def _fmt(stat: dict, digits: int) -> str:
     return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
 
 
+def _delta(row: dict, key: str, digits: int) -> str:
+    """'−0.0021 [−0.0030, −0.0012] ≠' — the paired difference vs full, ≠ where its interval
+    excludes 0; '' for full itself or when not computed."""
+    d = (row.get("vs_full") or {}).get(key)
+    if not d:
+        return ""
+    mark = " **≠**" if d["excludes_zero"] else ""
+    return f"{d['estimate']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]{mark}"
+
+
 def markdown_table(summary: dict) -> str:
-    """ablation.md: one line per row (mean ± std of every metric, the paper's FID, training
-    seconds, steps to target per seed), then how to read it and the efficiency ratios."""
+    """ablation.md: the main table (CD-L1, F@0.01, FD, KID: mean ± std over seeds, and each row's
+    paired difference against ``full`` with its 95 % interval over shapes), the other metrics,
+    ``full`` at the paper's inference settings, then how to read it and the efficiency ratios."""
     fd = summary["fd_label"]
-    digits = {"chamfer_l1": 4, "chamfer_l2": 5, "fd": 2}
-    head = ["row"] + [LABELS.get(k, fd) for k in METRICS] + ["paper FID", "train s", "steps to target"]
+    kid = "kid" in summary.get("metric_keys", [])
+    kid_label = fd.replace("FD", "KID") if fd.startswith("FD") else "KID"
+    digits = {"chamfer_l1": 4, "chamfer_l2": 5, "fd": 2, "kid": 4}
+    head = ["row", "CD-L1 ↓", "Δ CD-L1 vs full", "F@0.01 ↑", "Δ F@0.01 vs full", f"{fd} ↓"]
+    head += [f"{kid_label} ↓", f"Δ {kid_label} vs full"] if kid else []
+    head += ["paper FID (paper's figure)", "steps to target"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary["rows"]:
         hits = r["steps_to_target"]
         hit = "" if not hits else ", ".join("–" if h is None else str(h) for h in hits)
-        cells = [f"`{r['name']}`"] + [_fmt(r["metrics"][k], digits.get(k, 3)) for k in METRICS]
-        cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}",
-                  f"{r['train_seconds']:.1f}" if r["train_seconds"] else "", hit]
+        m = r["metrics"]
+        cells = [f"`{r['name']}`", _fmt(m["chamfer_l1"], 4), _delta(r, "chamfer_l1", 4),
+                 _fmt(m["fscore"], 3), _delta(r, "fscore", 3), _fmt(m["fd"], 2)]
+        cells += [_fmt(m["kid"], 4), _delta(r, "kid", 4)] if kid else []
+        cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}", hit]
         lines.append("| " + " | ".join(cells) + " |")
+    others = [k for k in KEYS if k not in ("chamfer_l1", "fscore")]
+    lines += ["", "| row | " + " | ".join(f"{LABELS[k]}" for k in others) + " | train s |",
+              "|" + "---|" * (len(others) + 2)]
+    for r in summary["rows"]:
+        cells = [f"{_fmt(r['metrics'][k], digits.get(k, 3))} {_delta(r, k, digits.get(k, 3))}".strip()
+                 for k in others]
+        lines.append(f"| `{r['name']}` | " + " | ".join(cells)
+                     + f" | {r['train_seconds']:.1f} |" if r["train_seconds"] else
+                     f"| `{r['name']}` | " + " | ".join(cells) + " | |")
+    paper_rows = [r for r in summary["rows"] if r.get("paper_inference")]
+    for r in paper_rows:
+        pi = r["paper_inference"]
+        st = pi["settings"]
+        lines += ["", f"`{r['name']}` at the paper's inference settings (noise level "
+                      f"{st['noise_level']}, guidance {st['guidance']}) beside ours "
+                      f"(noise level {summary['inference']['noise_level']}, guidance "
+                      f"{summary['inference']['guidance']}); Δ = paper's − ours, paired over shapes:",
+                  "", "| settings | CD-L1 ↓ | F@0.01 ↑ | " + f"{fd} ↓ |", "|---|---|---|---|",
+                  f"| ours | {_fmt(r['metrics']['chamfer_l1'], 4)} | {_fmt(r['metrics']['fscore'], 3)} | "
+                  f"{_fmt(r['metrics']['fd'], 2)} |",
+                  f"| paper's | {_fmt(pi['metrics']['chamfer_l1'], 4)} | {_fmt(pi['metrics']['fscore'], 3)} | "
+                  f"{_fmt(pi['metrics']['fd'], 2)} |",
+                  f"| Δ | {_delta({'vs_full': pi['vs_ours']}, 'chamfer_l1', 4)} | "
+                  f"{_delta({'vs_full': pi['vs_ours']}, 'fscore', 3)} | |"]
     eff = summary["efficiency"]
+
     def ratio_text(k, v):
         if v is not None:
             return f"{k} = {v:.2f}"
@@ -127,9 +248,16 @@ def markdown_table(summary: dict) -> str:
 
     ratio = ", ".join(ratio_text(k, v) for k, v in eff["ratios"].items())
     n_seeds = len(summary["seeds"])
-    lines += ["", f"mean ± sample std over {n_seeds} seed(s); ↓ for CD and {fd}, ↑ otherwise. "
-              f"{fd} is ours on {summary['config']['eval_shapes']} held-out shapes; the paper's FID "
-              "(Table 2, 350 Objaverse objects, ~100k steps) is quoted beside it for direction only.",
+    ev = summary.get("evaluation") or {}
+    where = (f"{ev.get('n_shapes', summary['config']['eval_shapes'])} shapes of "
+             f"{ev.get('root', 'the held-out split')} (split: {ev.get('split') or 'all pairs'})")
+    lines += ["", f"Protocol: {summary.get('protocol', 'as configured')}. Evaluated on {where}. "
+              f"Values: mean ± sample std over {n_seeds} seed(s) (training noise). Δ: the row minus "
+              "`full` per shape (seeds averaged), mean and 95 % percentile-bootstrap interval over "
+              f"shapes ({kid_label + ': resampled shape sets' if kid else 'per-shape metrics'}); "
+              "**≠** marks an interval that excludes 0 — only there does a row differ from `full`. "
+              f"↓ for CD, {fd}{' and ' + kid_label if kid else ''}, ↑ otherwise. The paper's FID "
+              "(Table 2, 350 Objaverse objects, ~100k steps) is quoted for direction only.",
               f"Steps to target: first evaluated step with curve CD-L1 ≤ {eff['target_chamfer_l1']:.4f} "
               + ("(the coarse input's own CD), " if eff["improvement"] == 0 else
                  f"(coarse improved by {eff['improvement']:.0%}), ")
@@ -143,10 +271,15 @@ def csv_table(summary: dict) -> str:
     seconds and the per-seed steps to target."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["row"] + [f"{k}_{s}" for k in METRICS for s in ("mean", "std")]
+    keys = summary.get("metric_keys", list(METRICS))
+    w.writerow(["row"] + [f"{k}_{s}" for k in keys for s in ("mean", "std")]
+               + [f"{k}_vs_full_{s}" for k in keys for s in ("estimate", "low", "high")]
                + ["paper_fid", "train_seconds", "steps_to_target"])
     for r in summary["rows"]:
-        w.writerow([r["name"]] + [f"{r['metrics'][k][s]:.6g}" for k in METRICS for s in ("mean", "std")]
+        vs = r.get("vs_full") or {}
+        w.writerow([r["name"]] + [f"{r['metrics'][k][s]:.6g}" for k in keys for s in ("mean", "std")]
+                   + [f"{vs[k][s]:.6g}" if k in vs else "" for k in keys
+                      for s in ("estimate", "low", "high")]
                    + ["" if r["paper_fid"] is None else r["paper_fid"], f"{r['train_seconds']:.1f}",
                       " ".join("" if h is None else str(h) for h in r["steps_to_target"])])
     return buf.getvalue()
@@ -210,11 +343,33 @@ def _save(fig, path: Path) -> None:
         fig.savefig(tmp, dpi=110, format="png")
 
 
+def _stored_features(out: Path, rows: list[str], seeds: list[int]) -> dict | None:
+    """The render features the rows stored ({(row, seed): (V, N, D), "fine": (V, N, D)}), or None
+    when the fine shapes' are missing (a result made before features were kept)."""
+    def load(path):
+        if not path.exists():
+            return None
+        with np.load(path) as data:
+            return data["features"]
+
+    fine = load(Path(out) / "fine_features.npz")
+    if fine is None:
+        return None
+    found = {"fine": fine}
+    for row in rows:
+        for seed in seeds:
+            f = load(Path(out) / "runs" / f"{row}-s{seed}" / "features.npz")
+            if f is not None and f.shape[:2] == fine.shape[:2]:
+                found[(row, seed)] = f
+    return found
+
+
 def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
                  preset: str | None) -> dict:
     """Write ablation.{json,csv,md}, bars.png and curves.png into ``out``; returns the summary
     (:func:`summarise_ablation`)."""
-    summary = summarise_ablation(results, rows, seeds, cfg, identity, preset)
+    summary = summarise_ablation(results, rows, seeds, cfg, identity, preset,
+                                 _stored_features(out, rows, seeds))
     atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
     atomic_write_text(out / "ablation.csv", csv_table(summary))
     atomic_write_text(out / "ablation.md", markdown_table(summary))

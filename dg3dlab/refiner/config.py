@@ -14,6 +14,11 @@ flow's training and method switches (:class:`FlowTrainConfig`), the inference se
                     pixel-aligned features
 ``fixed-anchors``   the paper's state: tokens only, decoded at the coarse query points
 ``anchor-transport``  the reverse, for a base without it (the ablation's): the anchors move too
+``diffusion``       noise-conditioned diffusion: ε-prediction DDPM (noise → fine, the coarse tokens
+                    by cross-attention as ``cross-attn``) sampled with DDIM
+                    (:mod:`dg3dlab.refiner.diffusion`)
+``cross-attn-anchored``  ``cross-attn`` + each token's anchor embedding in its input
+``diffusion-anchored``   ``diffusion`` + each token's anchor embedding in its input
 ==================  ================================================================================
 """
 
@@ -57,13 +62,19 @@ class FlowTrainConfig:
     """Optimisation and method switches of the flow.
 
     strategy:      token matching used to build (z0, z1) (see :mod:`dg3dlab.refiner.matching`)
-    path:          "data" (coarse → fine, DetailGen3D) or "noise" (noise → fine, coarse by cross-attention)
+    path:          "data" (coarse → fine, DetailGen3D), "noise" (noise → fine, coarse by
+                   cross-attention) or "diffusion" (ε-prediction DDPM, noise → fine, coarse by
+                   cross-attention, DDIM sampling; see :mod:`dg3dlab.refiner.diffusion`)
     image:         condition on the front-view prompt image
-    noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it)
+    noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it;
+                   the noise-start paths have no z0 to augment)
     cond_dropout:  probability of replacing the image tokens by zeros (for guidance)
     pixel_aligned: also give each token the image features where its anchor projects (see
                    :mod:`dg3dlab.refiner.model`)
     transport_anchors: the flow also moves each token's anchor, coarse → fine query point (see
+                   :mod:`dg3dlab.refiner.model`)
+    anchor_features: add a Fourier embedding of each token's coarse anchor to its input, never
+                   dropped with the prompt (meant for the noise-start paths; see
                    :mod:`dg3dlab.refiner.model`)
     """
 
@@ -83,6 +94,7 @@ class FlowTrainConfig:
     cond_dropout: float = 0.1
     pixel_aligned: bool = False
     transport_anchors: bool = False
+    anchor_features: bool = False
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 32
@@ -116,6 +128,11 @@ VARIANTS: dict[str, dict] = {
     # Ours on top of a preset without it (the ablation's base is the paper's state): the flow
     # carries the anchors too. A no-op over the classroom preset, which already has it.
     "anchor-transport": {"transport_anchors": True},
+    # Flow vs noise-conditioned diffusion, at the same DiT, conditioning and network evaluations.
+    "diffusion": {"path": "diffusion"},
+    # The noise-start rows, told which anchor each token will be decoded at.
+    "cross-attn-anchored": {"path": "noise", "anchor_features": True},
+    "diffusion-anchored": {"path": "diffusion", "anchor_features": True},
 }
 
 
@@ -129,7 +146,8 @@ def variant_config(base: FlowTrainConfig, variant: str) -> FlowTrainConfig:
 
 @dataclass(frozen=True)
 class RefineSettings:
-    """Inference knobs. steps: Euler/Heun steps; guidance: CFG scale (1 = conditional only);
+    """Inference knobs. steps: sampler steps (Euler/Heun; DDIM for a ``diffusion`` refiner, whose
+    ``sampler`` must be "euler", the default, or "ddim"); guidance: CFG scale (1 = conditional only);
     noise_level: integer DDPM level added to z0 first (0 = off; the paper's option is 100)."""
 
     steps: int = 10

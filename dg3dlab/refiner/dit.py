@@ -12,8 +12,12 @@ Read top to bottom:
 4. **Out.** adaLN (shift, scale) → Linear → v (B, M, C).
 
 Per-token condition (optional, ``token_features``): the image features where token i's anchor
-point projects into the prompt image (pixel-aligned, our addition for small data — see
-:mod:`dg3dlab.refiner.model`), added to the token input.
+point projects into the prompt image (pixel-aligned, our addition for small data) and/or a Fourier
+embedding of that anchor (anchor features, for the noise-start rows) — see
+:mod:`dg3dlab.refiner.model` — projected by one linear layer and added to the token input.
+
+The ``diffusion`` row (:mod:`dg3dlab.refiner.diffusion`) uses the same network unchanged and reads
+its output as the predicted noise ε̂ instead of a velocity (time input k / 1000 for DDPM level k).
 
 Conditions (``context``): image-prompt tokens (B, P, D_img) and/or the coarse latent tokens
 (B, M, C) for the noise → fine ablation; each has its own projection to W, then they are

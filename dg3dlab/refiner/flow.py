@@ -7,6 +7,9 @@ Two paths share one velocity network v_θ(t, z_t, condition):
 * **noise → fine** (the "cross attention" ablation): the same formulas with z0 ~ N(0, I); the
   coarse tokens reach the network only through cross-attention.
 
+A third row, noise-conditioned diffusion (ε-prediction DDPM sampled with DDIM, on the same schedule
+as the noise augmentation below), lives in :mod:`dg3dlab.refiner.diffusion`.
+
 Noise augmentation (our reading of the paper, docs/design.md §2): noise is added to z0 *before*
 interpolation, as a DDPM forward step of integer level k,
     z0' = sqrt(ᾱ_k)·z0 + sqrt(1 − ᾱ_k)·ε,   ᾱ_k = Π_{i=1..k} (1 − β_i),  ᾱ_0 = 1,
@@ -53,16 +56,27 @@ class NoiseSchedule:
     def augment(self, z0: torch.Tensor, level: torch.Tensor | int,
                 generator: torch.Generator | None = None) -> torch.Tensor:
         """z0 (B, M, C) → sqrt(ᾱ_k)·z0 + sqrt(1 − ᾱ_k)·ε at integer level(s) k (scalar or (B,))."""
-        level = torch.as_tensor(level, device=z0.device)
+        ab = self._alpha_bar_at(level, z0)                                    # (B or 1, 1, 1)
+        eps = randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
+        return ab.sqrt() * z0 + (1 - ab).sqrt() * eps                         # (B, M, C)
+
+    def noised(self, x0: torch.Tensor, level: torch.Tensor | int, eps: torch.Tensor) -> torch.Tensor:
+        """The DDPM forward step with a given noise: x0 (B, M, C), integer level(s) k (scalar or
+        (B,)), ε (B, M, C) → x_k = sqrt(ᾱ_k)·x0 + sqrt(1 − ᾱ_k)·ε (the ``diffusion`` path's input)."""
+        ab = self._alpha_bar_at(level, x0)                                    # (B or 1, 1, 1)
+        return ab.sqrt() * x0 + (1 - ab).sqrt() * eps                         # (B, M, C)
+
+    def _alpha_bar_at(self, level: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
+        """ᾱ_k at integer level(s) k, shaped to broadcast over ``like`` (B, M, C); errors for a
+        float or out-of-range level."""
+        level = torch.as_tensor(level, device=like.device)
         if level.is_floating_point():
             # The official release breaks on a float here; say so instead of guessing.
             raise TypeError("noise-augmentation level must be an integer DDPM step, got a float")
         if int(level.min()) < 0 or int(level.max()) > self.n_levels:
             raise ValueError(f"noise-augmentation level must be in 0..{self.n_levels}")
-        ab = torch.as_tensor(self.alpha_bar, dtype=z0.dtype, device=z0.device)[level]
-        ab = ab.reshape(-1, *([1] * (z0.ndim - 1)))                          # (B or 1, 1, 1)
-        eps = randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
-        return ab.sqrt() * z0 + (1 - ab).sqrt() * eps                         # (B, M, C)
+        ab = torch.as_tensor(self.alpha_bar, dtype=like.dtype, device=like.device)[level]
+        return ab.reshape(-1, *([1] * (like.ndim - 1)))                      # (B or 1, 1, 1)
 
 
 # ------------------------------------------------------------------ paths

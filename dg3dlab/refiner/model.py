@@ -22,6 +22,30 @@ while a refined latent is decoded at the *coarse* one (matched ``nn``: the neare
 channels: the anchor's offset from its coarse query point (0 at t = 0, fine − coarse at t = 1), and
 the refined latent is decoded at the moved anchors (:meth:`Refiner.from_state`).
 
+**Paths** (``path``; what the DiT sees, per token i, besides the time input):
+
+* ``"data"`` (DetailGen3D): the state z_t (between the coarse and the fine latent); no coarse
+  cross-attention (the state *is* the coarse latent at t = 0).
+* ``"noise"`` (the ``cross-attn`` row): the state between pure noise and the fine latent, and the
+  coarse states (B, M, C[+3], anchor offsets 0) as M extra cross-attention tokens.
+* ``"diffusion"`` (the ``diffusion`` row, :mod:`dg3dlab.refiner.diffusion`): x_k, the fine
+  latent noised to DDPM level k, with time input k / 1000, and the coarse states by cross-attention
+  as the ``"noise"`` path; the network predicts ε instead of a velocity. With anchor transport the
+  three offset channels are noised and denoised like the token channels, as on the ``"noise"`` path.
+
+Every path also cross-attends to the prompt's patch tokens (``image``) and, pixel-aligned, adds the
+image features at token i's anchor and a Fourier embedding of that anchor to token i's input; both
+are zeros when the prompt is dropped (condition dropout, the unconditional half of guidance).
+
+**Anchor features** (``anchor_features``, our addition, meant for the noise-start paths): a pure
+noise token carries no hint of which anchor it will be decoded at, while the VAE decoder is local
+(each query reads the tokens whose anchors are nearest). With this switch a Fourier embedding
+(:attr:`Refiner.anchor_frequencies` frequencies, the pixel-aligned one's) of token i's coarse
+anchor is concatenated to the per-token features, so it reaches token i's input through the same
+linear layer as the pixel-aligned features; unlike those it belongs to no prompt and is never
+dropped. With anchor transport it is the *coarse* anchor (fixed over the path; the moving offset is
+in the state).
+
 Latents are scaled by one number (1 / std of the training z1) so the flow sees unit-scale tokens;
 the scale is stored in the checkpoint. The VAE is not stored: the checkpoint records its weights'
 sha256 and refuses a different VAE.
@@ -45,6 +69,11 @@ from dg3dlab.refiner.dit import DiT
 from dg3dlab.refiner.flow import NoiseSchedule, guided
 from dg3dlab.refiner.image_encoder import PatchImageEncoder, project_to_image
 from dg3dlab.vae.model import VecSetVAE
+
+PATHS = ("data", "noise", "diffusion")
+"""The refiner's paths (``FlowTrainConfig.path``); see the module docstring."""
+NOISE_START = ("noise", "diffusion")
+"""The paths that start from pure noise and read the coarse tokens by cross-attention."""
 
 
 @dataclass
@@ -71,24 +100,28 @@ class Refiner(nn.Module):
 
     The flow's *state* is the scaled latent (B, M, C), or with ``transport_anchors`` the scaled
     latent and the scaled anchor offsets (B, M, C + 3); :meth:`to_state` / :meth:`from_state`
-    convert. ``dit_config.latent_channels`` is the VAE's C."""
+    convert. ``dit_config.latent_channels`` is the VAE's C. ``path`` is one of :data:`PATHS`;
+    ``anchor_features`` adds the anchor embedding to every token's input (module docstring)."""
 
-    anchor_frequencies = 4   # Fourier embedding of a token's anchor point (pixel-aligned only)
+    anchor_frequencies = 4   # Fourier embedding of a token's anchor (pixel-aligned, anchor features)
 
     def __init__(self, dit_config: DiTConfig, image: bool = True, image_size: int = 64,
-                 path: str = "data", pixel_aligned: bool = False, transport_anchors: bool = False):
+                 path: str = "data", pixel_aligned: bool = False, transport_anchors: bool = False,
+                 anchor_features: bool = False):
         super().__init__()
         self.latent_channels = dit_config.latent_channels
         self.transport_anchors = bool(transport_anchors)
-        if path not in ("data", "noise"):
-            raise ValueError(f"path must be 'data' or 'noise', got {path!r}")
+        if path not in PATHS:
+            raise ValueError(f"path must be one of {', '.join(map(repr, PATHS))}, got {path!r}")
         self.pixel_aligned = bool(pixel_aligned and image)
+        self.anchor_features = bool(anchor_features)
         self.anchor_embedding = FourierEmbedding(self.anchor_frequencies)
         image_encoder = PatchImageEncoder(dit_config.image_dim, image_size) if image else None
-        token_dim = (image_encoder.pixel_dim + self.anchor_embedding.out_dim
-                     if self.pixel_aligned else 0)
+        self.prompt_feature_dim = (image_encoder.pixel_dim + self.anchor_embedding.out_dim
+                                   if self.pixel_aligned else 0)   # per-token prompt features
+        token_dim = self.prompt_feature_dim + self.anchor_embedding.out_dim * self.anchor_features
         dit_config = replace(dit_config, image_dim=dit_config.image_dim if image else 0,
-                             coarse_condition=path == "noise", token_feature_dim=token_dim,
+                             coarse_condition=path in NOISE_START, token_feature_dim=token_dim,
                              latent_channels=self.latent_channels + 3 * self.transport_anchors)
         self.path = path
         self.dit = DiT(dit_config)
@@ -141,31 +174,62 @@ class Refiner(nn.Module):
         return ImagePrompt(tokens, pixel)
 
     def velocity(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
-                 coarse: torch.Tensor | None, guidance: float = 1.0) -> torch.Tensor:
-        """v(z, t) on flow states (B, M, C[+3]) (:meth:`to_state`), t (B,) → (B, M, C[+3]);
-        ``guidance`` ≠ 1 applies classifier-free guidance. ``prompt``: from :meth:`encode_images`
-        (a bare (B, P, D) tensor is read as patch tokens); ``coarse``: the coarse states (B, M, C[+3]),
-        read by the noise → fine path only."""
+                 coarse: torch.Tensor | None, guidance: float = 1.0,
+                 anchors: torch.Tensor | None = None) -> torch.Tensor:
+        """The network's output on flow states (B, M, C[+3]) (:meth:`to_state`), t (B,) →
+        (B, M, C[+3]): the velocity v(z, t), or on the ``"diffusion"`` path the noise ε̂(x_k, k)
+        (t = k / 1000). ``guidance`` ≠ 1 applies classifier-free guidance (to v or ε̂).
+        ``prompt``: from :meth:`encode_images` (a bare (B, P, D) tensor is read as patch tokens);
+        ``coarse``: the coarse states (B, M, C[+3]), read by the noise-start paths only;
+        ``anchors``: the tokens' coarse anchor points (B, M, 3), read with ``anchor_features`` only."""
         if isinstance(prompt, torch.Tensor):
             prompt = ImagePrompt(prompt)
-        coarse_tokens = coarse if self.path == "noise" else None
+        coarse_tokens = coarse if self.path in NOISE_START else None
+        anchor = self._anchor_features(anchors, z)                                # (B, M, A) or None
 
         def dit(p: ImagePrompt | None) -> torch.Tensor:
             if p is None:
-                return self.dit(z, t, None, coarse_tokens)                        # (B, M, C)
-            return self.dit(z, t, p.tokens, coarse_tokens, p.pixel)                # (B, M, C)
+                return self.dit(z, t, None, coarse_tokens,
+                                self._token_features(None, anchor, z))            # (B, M, C)
+            return self.dit(z, t, p.tokens, coarse_tokens,
+                            self._token_features(p.pixel, anchor, z))             # (B, M, C)
 
         v = dit(prompt)                                                            # (B, M, C)
         if guidance != 1.0 and prompt is not None:
             v = guided(v, dit(prompt.unconditional()), guidance)                   # (B, M, C)
         return v
 
+    def _anchor_features(self, anchors: torch.Tensor | None, z: torch.Tensor
+                         ) -> torch.Tensor | None:
+        """The anchor embedding (B, M, A) of the coarse anchors (B or 1, M, 3), or None without
+        ``anchor_features``."""
+        if not self.anchor_features:
+            return None
+        if anchors is None:
+            raise ValueError("a refiner with anchor features needs the tokens' anchor points")
+        anchors = anchors.to(z.dtype).expand(z.shape[0], -1, -1)                    # (B, M, 3)
+        return self.anchor_embedding(anchors)                                      # (B, M, A)
+
+    def _token_features(self, pixel: torch.Tensor | None, anchor: torch.Tensor | None,
+                        z: torch.Tensor) -> torch.Tensor | None:
+        """The DiT's per-token features: the pixel-aligned ones (zeros when absent) followed by the
+        anchor embedding; the pixel-aligned ones alone (or None) without anchor features."""
+        if anchor is None:
+            return pixel
+        if not self.pixel_aligned:
+            return anchor                                                          # (B, M, A)
+        if pixel is None:
+            pixel = torch.zeros(*z.shape[:-1], self.prompt_feature_dim, dtype=anchor.dtype,
+                                device=anchor.device)                              # (B, M, F)
+        return torch.cat([pixel.to(anchor.dtype), anchor], dim=-1)                 # (B, M, F + A)
+
     def source(self, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
                generator: torch.Generator | None = None,
                schedule: NoiseSchedule = NoiseSchedule()) -> torch.Tensor:
         """Where sampling starts, on flow states: the (noise-augmented) coarse latent, or pure
-        noise for the noise → fine path."""
-        if self.path == "noise":
+        noise N(0, I) on every state channel for the noise-start paths ("noise", "diffusion"),
+        which ignore ``noise_level``."""
+        if self.path in NOISE_START:
             return randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
         level = torch.as_tensor(noise_level)
         if level.numel() == 1 and int(level) == 0:
@@ -180,7 +244,8 @@ def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_chan
     dit_config = DIT_PRESETS[dit_preset] if isinstance(dit_preset, str) else dit_preset
     dit_config = replace(dit_config, latent_channels=latent_channels, n_tokens=n_tokens)
     return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
-                   pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors)
+                   pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors,
+                   anchor_features=cfg.anchor_features)
 
 
 def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,
@@ -199,7 +264,7 @@ def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None
     model = Refiner(replace(dit_config, latent_channels=dit_config.latent_channels
                             - 3 * cfg.transport_anchors),
                     image=cfg.image, image_size=cfg.image_size, path=cfg.path,
-                    pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors
-                    ).to(device)
+                    pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors,
+                    anchor_features=cfg.anchor_features).to(device)
     load_state_strict(model, payload["model"], path)
     return model.eval(), payload

@@ -33,6 +33,7 @@ class VAEEvalReport:
     headroom:   CD-L1(VAE(fine)) / CD-L1(coarse) (below 1: the VAE keeps detail the coarse lacks)
     per_family: the same means per shape family ({family: {row: {metric: mean}}})
     failures:   reconstructions that decoded to no surface
+    split, data: which pairs: "train", "heldout" or "all", of the pair folder ``data``
     """
 
     n_shapes: int
@@ -42,29 +43,38 @@ class VAEEvalReport:
     headroom: float
     per_family: dict = field(default_factory=dict)
     failures: int = 0
+    split: str = "heldout"
+    data: str = ""
     # kept meshes of a few shapes (one per family, first met) for a picture; not in as_json:
     # [{"family", "index", "meshes": {"fine", "vae_fine", "coarse", "vae_coarse"}, "chamfer_l1": {…}}]
     examples: list = field(default_factory=list, repr=False)
 
     def as_json(self) -> dict:
         """The report as a JSON-ready dict (without ``examples``)."""
-        return {"n_shapes": self.n_shapes, "vae_fine": self.vae_fine, "coarse": self.coarse,
+        return {"n_shapes": self.n_shapes, "split": self.split, "data": self.data,
+                "vae_fine": self.vae_fine, "coarse": self.coarse,
                 "vae_coarse": self.vae_coarse, "headroom": self.headroom,
                 "per_family": self.per_family, "failures": self.failures}
 
     def table(self) -> str:
-        """A fixed-width text table of the three rows, with the headroom as footer."""
-        return metrics_table(self.n_shapes, self.failures,
+        """A fixed-width text table of the three rows, with the shapes and split used first and
+        the headroom as footer."""
+        text = metrics_table(self.n_shapes, self.failures,
                              {n: getattr(self, n) for n in ("vae_fine", "coarse", "vae_coarse")},
                              f"headroom = CD(VAE(fine)) / CD(coarse) = {self.headroom:.3f}")
+        lines = text.splitlines()
+        lines[0] = (f"{self.n_shapes} shapes, split {self.split}, of {self.data}"
+                    + (f" ({self.failures} empty decodes)" if self.failures else ""))
+        return "\n".join(lines)
 
 
 
-def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution: int = 64,
+def evaluate_vae(model: VecSetVAE, data_root, split: str | None = "heldout", resolution: int = 64,
                  n_points: int = DEFAULT_METRIC_POINTS, max_shapes: int | None = None,
                  progress: bool = True, narrow_band: float | None = None,
                  keep_examples: int = 0, encodings: int = 1, level: float = 0.0) -> VAEEvalReport:
-    """Metrics of the VAE on the pairs of ``split`` (all of them unless ``max_shapes``).
+    """Metrics of the VAE on the pairs of ``split`` ("train", "heldout", or None / "all": every
+    pair of the folder; all of them unless ``max_shapes``).
 
     ``narrow_band`` (e.g. 0.03) decodes with exact queries near the surface only (several times
     faster; :func:`dg3dlab.geometry.grid.evaluate_grid_narrow_band`); None: dense.
@@ -75,6 +85,7 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
     ``level`` (world units): mesh each decoded field's level set SDF = level, not its zero set
     (a test of whether the decoder's surfaces sit off zero, e.g. thin walls decoded too thin).
     """
+    split = None if split == "all" else split
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
     items = range(n)
@@ -111,4 +122,5 @@ def evaluate_vae(model: VecSetVAE, data_root, split: str = "heldout", resolution
     summary, per_family = summarise(rows, families)
     headroom = summary["vae_fine"]["chamfer_l1"] / max(summary["coarse"]["chamfer_l1"], 1e-12)
     return VAEEvalReport(n, summary["vae_fine"], summary["coarse"], summary["vae_coarse"],
-                         float(headroom), per_family, failures, examples)
+                         float(headroom), per_family, failures, split or "all", str(data_root),
+                         examples)

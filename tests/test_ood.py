@@ -1,0 +1,171 @@
+"""The out-of-distribution score of `dg3dlab refine`: the shipped samples pass, shapes far from the
+families warn once on stderr and are refined all the same, `--json` reports score and threshold,
+the shipped calibration is the one `scripts/ood_calibration.py` measured, and `eval-flow` /
+`eval-vae` evaluate any pair folder and split."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from dg3dlab.cli import main
+from dg3dlab.core.checkpoint import weights_digest
+from dg3dlab.data.samples import (default_refiner_checkpoint, default_vae_checkpoint, list_samples,
+                                  unseen_meshes)
+from dg3dlab.geometry.grid import sdf_to_mesh
+from dg3dlab.geometry.io import load_mesh
+from dg3dlab.refiner import ood
+from dg3dlab.vae.train import build_vae_from_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED_CALIBRATION = ood.calibration_path(default_refiner_checkpoint())
+FAST = ["--steps", "1", "--resolution", "24", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def shipped_vae():
+    return build_vae_from_checkpoint(default_vae_checkpoint())[0]
+
+
+@pytest.fixture(scope="module")
+def torus_knot(tmp_path_factory) -> Path:
+    """A (2, 3) torus knot: a tube around a knotted curve, nothing like the ten families."""
+    t = np.linspace(0, 2 * np.pi, 3000, endpoint=False)
+    r = 0.25 + 0.1 * np.cos(3 * t)
+    tree = cKDTree(np.stack([r * np.cos(2 * t), 0.1 * np.sin(3 * t), r * np.sin(2 * t)], 1))
+    mesh = sdf_to_mesh(lambda p: (tree.query(p)[0] - 0.05).astype(np.float32), 64)
+    path = tmp_path_factory.mktemp("knot") / "knot.ply"
+    mesh.export(path)
+    return path
+
+
+def _refine_json(src, out, capsys, *extra):
+    capsys.readouterr()
+    rc = main(["refine", str(src), "-o", str(out), *FAST, "--json", *map(str, extra)])
+    captured = capsys.readouterr()
+    return rc, json.loads(captured.out), captured.err
+
+
+def test_the_shipped_calibration_belongs_to_the_shipped_vae_and_its_measurement(shipped_vae):
+    cal, source = ood.load_calibration(SHIPPED_CALIBRATION, shipped_vae)
+    assert cal is not None, source
+    assert cal.vae_sha256 == weights_digest(shipped_vae)
+    measured = json.loads((ROOT / "results" / "ood" / "calibration.json").read_text())
+    train = [r[cal.score] for r in measured["train"].values()]
+    assert cal.n_shapes == len(train) == 714
+    assert cal.threshold == pytest.approx(np.percentile(train, cal.percentile))
+    assert measured["chosen"] == cal.score
+
+
+def test_no_shipped_sample_is_out_of_distribution(shipped_vae):
+    cal, _ = ood.find_calibration(shipped_vae)
+    for sample in list_samples():
+        check = ood.check_score(ood.score_mesh(shipped_vae, load_mesh(sample.coarse), name=cal.score), cal)
+        assert not check.out_of_distribution, (sample.family, check)
+        assert check.warning() is None
+
+
+def test_a_shipped_sample_refines_without_a_warning(tmp_path, capsys):
+    sample = list_samples()[0]
+    rc, report, err = _refine_json(sample.coarse, tmp_path / "out.ply", capsys, "--image", sample.prompt)
+    assert rc == 0 and err == ""
+    assert report["ood"]["threshold"] is not None and report["ood"]["score"] <= report["ood"]["threshold"]
+    assert report["ood"]["out_of_distribution"] is False
+    assert (tmp_path / "out.ply").exists()
+
+
+@pytest.mark.parametrize("shape", ["torus knot", "pyvista nut"])
+def test_a_shape_far_outside_the_families_warns_once_and_is_refined(shape, torus_knot, tmp_path, capsys):
+    src = torus_knot if shape == "torus knot" else unseen_meshes()["nut"]
+    out = tmp_path / "out.obj"
+    rc, report, err = _refine_json(src, out, capsys)
+    assert rc == 0 and out.exists()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("dg3dlab: warning: "), err
+    assert "unlike the shapes the classroom models were trained on" in lines[0]
+    assert "likely worse than the input" in lines[0] and "Traceback" not in err
+    o = report["ood"]
+    assert o["out_of_distribution"] is True and o["score"] > o["threshold"] > 0
+    assert o["name"] == ood.find_calibration(build_vae_from_checkpoint(default_vae_checkpoint())[0])[0].score
+    # the plain text output names the score too, and warns once as well
+    capsys.readouterr()
+    assert main(["refine", str(src), "-o", str(out), *FAST]) == 0
+    captured = capsys.readouterr()
+    assert len(captured.err.strip().splitlines()) == 1 and "out-of-distribution score" in captured.out
+
+
+def test_without_a_calibration_the_score_is_reported_and_labelled(smoke_vae, smoke_pairs, tmp_path, capsys):
+    """A refiner on another VAE (here the smoke one) has no calibration: no threshold, no warning."""
+    from dataclasses import replace
+
+    from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+    from dg3dlab.refiner.train import train_flow
+
+    cfg = replace(FLOW_TRAIN_PRESETS["smoke"], steps=2, eval_every=2, checkpoint_every=2)
+    ckpt = train_flow(tmp_path / "refiner.pt", smoke_vae[0], smoke_pairs, cfg, dit_preset="smoke",
+                      progress=False).checkpoint
+    src = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(3).export(src)
+    rc, report, err = _refine_json(src, tmp_path / "out.ply", capsys, "--ckpt", ckpt, "--vae", smoke_vae[1])
+    assert rc == 0 and err == ""
+    assert report["ood"]["threshold"] is None and report["ood"]["out_of_distribution"] is False
+    assert np.isfinite(report["ood"]["score"]) and "another VAE" in report["ood"]["calibration"]
+
+
+def test_calibration_round_trip_and_refusals(smoke_vae, shipped_vae, tmp_path):
+    cal = ood.calibration_of([0.001, 0.002, 0.003, 0.01], shipped_vae, percentile=50, command="x")
+    assert cal.threshold == pytest.approx(0.0025) and cal.n_shapes == 4
+    path = ood.save_calibration(cal, tmp_path / "r.ood.json")
+    assert ood.load_calibration(path, shipped_vae)[0] == cal
+    again, why = ood.load_calibration(path, smoke_vae[0])
+    assert again is None and "another VAE" in why
+    (tmp_path / "bad.ood.json").write_text("{not json")
+    assert ood.load_calibration(tmp_path / "bad.ood.json")[0] is None
+    (tmp_path / "odd.ood.json").write_text(json.dumps({**cal.as_dict(), "score": "banana"}))
+    assert "unreadable" in ood.load_calibration(tmp_path / "odd.ood.json")[1]
+    assert ood.check_score(0.02, cal).out_of_distribution
+    assert not ood.check_score(0.02, None).out_of_distribution
+    with pytest.raises(ValueError):
+        ood.calibration_of([])
+
+
+def test_auroc_counts_pairs():
+    assert ood.auroc([3, 2, 1, 0], [True, True, False, False]) == 1.0
+    assert ood.auroc([0, 1, 2, 3], [True, True, False, False]) == 0.0
+    assert ood.auroc([1, 1], [True, False]) == 0.5
+    assert np.isnan(ood.auroc([1, 2], [True, True]))
+
+
+def test_eval_flow_and_eval_vae_take_any_folder_and_split(smoke_vae, smoke_pairs, tmp_path, capsys):
+    from dataclasses import replace
+
+    from dg3dlab.data.pairs import PairDataset
+    from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+    from dg3dlab.refiner.train import train_flow
+
+    cfg = replace(FLOW_TRAIN_PRESETS["smoke"], steps=2, eval_every=2, checkpoint_every=2)
+    ckpt = train_flow(tmp_path / "refiner.pt", smoke_vae[0], smoke_pairs, cfg, dit_preset="smoke",
+                      progress=False).checkpoint
+    common = ["--data", str(smoke_pairs), "--points", "1000", "--resolution", "24", "--quiet"]
+    n_train = len(PairDataset(smoke_pairs, "train"))
+    capsys.readouterr()
+    assert main(["eval-flow", "--ckpt", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "train",
+                 "--steps", "1", "--json", *common]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["split"] == "train" and report["n_shapes"] == n_train
+    assert report["data"] == str(smoke_pairs)
+    assert len(report["ood"]["per_shape"]) == n_train and report["ood"]["threshold"] is None
+    assert all(np.isfinite(r["score"]) for r in report["ood"]["per_shape"])
+    assert main(["eval-flow", "--ckpt", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "all",
+                 "--max-shapes", "2", "--steps", "1", *common]) == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"2 shapes, split all, of {smoke_pairs}") and "out-of-distribution score" in text
+    assert main(["eval-vae", "--ckpt", str(smoke_vae[1]), "--split", "all", "--json", *common]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["split"] == "all" and report["n_shapes"] == 6
+    assert main(["eval-vae", "--ckpt", str(smoke_vae[1]), "--split", "heldout", *common]) == 0
+    held = len(PairDataset(smoke_pairs, "heldout"))
+    assert capsys.readouterr().out.startswith(f"{held} shapes, split heldout, of {smoke_pairs}")

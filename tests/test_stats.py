@@ -1,0 +1,150 @@
+"""Bootstrap intervals over shapes and the seeds column, against closed forms and Monte Carlo."""
+
+import numpy as np
+import pytest
+
+from dg3dlab.experiments.frechet import (MultiViewFeatures, multiview_difference_fn, multiview_fd,
+                                         multiview_kid)
+from dg3dlab.experiments.stats import (Interval, bootstrap_set_difference, paired_bootstrap,
+                                       seed_spread)
+
+
+def test_constant_differences_give_a_zero_width_interval_at_that_constant():
+    rng = np.random.default_rng(1)
+    b = rng.normal(size=25)
+    iv = paired_bootstrap(b + 0.25, b)
+    assert iv.estimate == pytest.approx(0.25, abs=1e-12)
+    assert iv.low == pytest.approx(0.25, abs=1e-12) and iv.high == pytest.approx(0.25, abs=1e-12)
+    assert iv.width == pytest.approx(0, abs=1e-12) and iv.n == 25 and iv.level == 0.95
+
+
+def test_the_95_percent_interval_covers_the_true_mean_about_95_percent_of_the_time():
+    # a, b per-shape values whose differences are N(μ, 1): coverage of μ over repeated draws
+    rng = np.random.default_rng(2024)
+    mu, n, repeats = 0.3, 40, 200
+    covered = widths = 0
+    for r in range(repeats):
+        b = rng.normal(size=n)
+        a = b + rng.normal(mu, 1.0, size=n)
+        iv = paired_bootstrap(a, b, n_boot=2000, seed=r)
+        covered += iv.low <= mu <= iv.high
+        widths += iv.width
+    coverage = covered / repeats
+    assert 0.90 <= coverage <= 0.99, coverage
+    # and the width is the normal theory's 2 · 1.96 σ/√n, not merely wide enough to cover
+    assert widths / repeats == pytest.approx(2 * 1.96 / np.sqrt(n), rel=0.1)
+
+
+def test_a_too_narrow_interval_would_fail_the_coverage_check():
+    # the coverage check above must be able to fail: a 50 % interval covers about half the time
+    rng = np.random.default_rng(7)
+    hits = []
+    for i in range(200):
+        iv = paired_bootstrap(rng.normal(size=30), np.zeros(30), level=0.5, seed=i)
+        hits.append(iv.low <= 0 <= iv.high)
+    assert not 0.90 <= np.mean(hits) <= 0.99
+
+
+def test_determinism_by_seed():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=30), rng.normal(size=30)
+    assert paired_bootstrap(a, b, seed=5) == paired_bootstrap(a, b, seed=5)
+    assert paired_bootstrap(a, b, seed=5) != paired_bootstrap(a, b, seed=6)
+    fn = lambda idx: (a[idx].mean(), b[idx].mean())  # noqa: E731
+    assert bootstrap_set_difference(fn, 30, seed=5) == bootstrap_set_difference(fn, 30, seed=5)
+
+
+def test_excludes_zero_both_ways_and_the_format():
+    rng = np.random.default_rng(4)
+    b = rng.normal(size=50)
+    worse = paired_bootstrap(b + 1.0 + 0.1 * rng.normal(size=50), b)
+    better = paired_bootstrap(b - 1.0 + 0.1 * rng.normal(size=50), b)
+    same = paired_bootstrap(b + rng.normal(size=50), b + rng.normal(size=50))
+    assert worse.excludes_zero and worse.low > 0
+    assert better.excludes_zero and better.high < 0
+    assert same.low < 0 < same.high and not same.excludes_zero
+    assert not Interval(0.0, 0.0, 0.0, 3).excludes_zero
+    iv = Interval(-0.0021, -0.0030, -0.0012, 12)
+    assert iv.format(4) == "\u22120.0021 [\u22120.0030, \u22120.0012]"
+    assert Interval(0.5, -0.25, 1.0, 12).format(2) == "0.50 [\u22120.25, 1.00]"
+
+
+def test_other_statistics_and_bad_input():
+    a = np.array([0.0, 0.0, 0.0, 10.0, 0.0])
+    med = paired_bootstrap(a, np.zeros(5), statistic=np.median)
+    assert med.estimate == 0.0
+    # a statistic without an axis argument goes the per-resample way and agrees
+    trimmed = paired_bootstrap(a, np.zeros(5), statistic=lambda d: float(np.median(d)))
+    assert trimmed == med
+    with pytest.raises(ValueError, match="one value per shape"):
+        paired_bootstrap(np.zeros(3), np.zeros(4))
+    with pytest.raises(ValueError, match="finite"):
+        paired_bootstrap(np.array([1.0, np.nan]), np.zeros(2))
+    with pytest.raises(ValueError, match="level"):
+        paired_bootstrap(np.zeros(3), np.zeros(3), level=95)
+
+
+def test_the_set_bootstrap_of_a_mean_is_the_paired_bootstrap():
+    rng = np.random.default_rng(5)
+    b = rng.normal(size=20)
+    a = b + rng.normal(0.2, 0.5, size=20)
+    fn = lambda idx: (a[idx].mean(), b[idx].mean())  # noqa: E731
+    paired = paired_bootstrap(a, b, n_boot=500, seed=0)
+    as_set = bootstrap_set_difference(fn, 20, n_boot=500, seed=0)
+    # the same estimate; the same index draws at one seed give the same interval
+    assert as_set.estimate == pytest.approx(paired.estimate, abs=1e-12)
+    assert as_set.low == pytest.approx(paired.low, abs=1e-9)
+    assert as_set.high == pytest.approx(paired.high, abs=1e-9)
+    # and other draws a similar one
+    other = bootstrap_set_difference(fn, 20, n_boot=2000, seed=11)
+    assert abs(other.low - paired.low) < 0.2 * paired.width
+    assert abs(other.high - paired.high) < 0.2 * paired.width
+
+
+def _features(rng, n_shapes, shift=0.0, views=3, dim=16):
+    return MultiViewFeatures(rng.normal(shift, 1.0, size=(views, n_shapes, dim)), "FD-HOG")
+
+
+@pytest.mark.parametrize("metric", ["fd", "kid"])
+def test_the_set_bootstrap_of_the_multiview_metric_against_the_fine_shapes(metric):
+    rng = np.random.default_rng(6)
+    fine = _features(rng, 16)
+    near = MultiViewFeatures(fine.features + 0.3 * rng.normal(size=fine.features.shape), "FD-HOG")
+    far = MultiViewFeatures(fine.features + 0.3 * rng.normal(size=fine.features.shape) + 1.5, "FD-HOG")
+    full = (lambda x: multiview_fd(x, fine).mean) if metric == "fd" else \
+        (lambda x: multiview_kid(x, fine)[0])
+    iv = bootstrap_set_difference(multiview_difference_fn(far, near, fine, metric), 16, n_boot=200)
+    assert iv.estimate == pytest.approx(full(far) - full(near), rel=1e-9)
+    assert iv.excludes_zero and iv.low > 0 and iv.n == 16
+    same = bootstrap_set_difference(multiview_difference_fn(near, near, fine, metric), 16, n_boot=50)
+    assert (same.estimate, same.low, same.high) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="same shapes"):
+        multiview_difference_fn(far, near.subset(np.arange(8)), fine)
+    with pytest.raises(ValueError, match="unknown metric"):
+        multiview_difference_fn(far, near, fine, "fid")
+
+
+@pytest.mark.parametrize("offset", [0.0, 5.0])
+def test_the_gram_form_of_a_resample_equals_the_metrics_on_the_subset(offset):
+    # fn works from Gram matrices formed once; on a resample with repeated shapes it must give
+    # what multiview_fd / multiview_kid give on the resampled features — also for features far
+    # from the origin (HOG is non-negative), where a careless Gram form loses digits
+    rng = np.random.default_rng(8)
+    fine, row, ref = (MultiViewFeatures(offset + rng.random((3, 12, 200)), "FD-HOG") for _ in range(3))
+    idx = rng.integers(0, 12, size=12)
+    assert len(set(idx)) < 12
+    t = fine.subset(idx)
+    fd_row, fd_ref = multiview_difference_fn(row, ref, fine, "fd")(idx)
+    assert fd_row == pytest.approx(multiview_fd(row.subset(idx), t).mean, rel=1e-8)
+    assert fd_ref == pytest.approx(multiview_fd(ref.subset(idx), t).mean, rel=1e-8)
+    kid_row, kid_ref = multiview_difference_fn(row, ref, fine, "kid")(idx)
+    assert kid_row == pytest.approx(multiview_kid(row.subset(idx), t)[0], rel=1e-8, abs=1e-12)
+    assert kid_ref == pytest.approx(multiview_kid(ref.subset(idx), t)[0], rel=1e-8, abs=1e-12)
+
+
+def test_seed_spread():
+    assert seed_spread([0.7]) == 0.0
+    assert seed_spread([1.0, 3.0]) == pytest.approx(np.sqrt(2.0))
+    assert seed_spread([1.0, 2.0, 3.0, 4.0]) == pytest.approx(np.std([1, 2, 3, 4], ddof=1))
+    with pytest.raises(ValueError):
+        seed_spread([])
