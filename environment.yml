@@ -6,6 +6,8 @@ dependencies:
   - python=3.11
   - pip
   - pip:
+      # the CPU build of torch (PyPI's Linux wheel is the multi-GB CUDA one)
+      - --extra-index-url https://download.pytorch.org/whl/cpu
       - torch==2.13.0
       - numpy>=1.26
       - scipy>=1.11

@@ -317,3 +317,30 @@ def test_a_variant_is_a_row_and_every_call_stays_in_the_manifest(smoke_suite, tm
     assert manifest["rows"] == ["coarse", "anchor-transport"]
     assert manifest["earlier_calls"] == [first]
     assert "| `anchor-transport` |" in (out / "ablation.md").read_text()
+
+
+def test_a_protocol_suite_on_a_test_folder_reports_intervals_and_both_inferences(smoke_pairs, smoke_vae,
+                                                                                   tmp_path):
+    """The paper protocol (the smoke VAE decodes globally) evaluated on every pair of another
+    folder: the record names that folder and split, every row has its paired interval against
+    full, the diffusion row runs, and full is also measured at the paper's inference settings."""
+    from dataclasses import replace
+
+    vae, _ = smoke_vae
+    cfg = replace(CFG, protocol="paper", paper_inference=True, eval_shapes=3)
+    summary = run_ablation(tmp_path, vae, smoke_pairs, cfg, [0], ["coarse", "full", "diffusion"],
+                           progress=False, eval_data=smoke_pairs, eval_split=None)
+    n = len(PairDataset(smoke_pairs))
+    assert summary["protocol"] == "paper"
+    assert summary["evaluation"]["split"] is None and summary["evaluation"]["n_shapes"] == min(3, n)
+    rows = {r["name"]: r for r in summary["rows"]}
+    for name in ("coarse", "diffusion"):
+        d = rows[name]["vs_full"]["chamfer_l1"]
+        assert d["low"] <= d["estimate"] <= d["high"] and d["n_shapes"] == min(3, n)
+    assert rows["full"]["vs_full"] is None
+    paper = rows["full"]["paper_inference"]
+    assert paper["settings"] == {"noise_level": 100, "guidance": 4.0}
+    assert set(paper["vs_ours"]) >= {"chamfer_l1", "fscore"}
+    md = (tmp_path / "ablation.md").read_text()
+    assert "Protocol: paper" in md and "paper's inference settings" in md and "`diffusion`" in md
+    assert (tmp_path / "fine_features.npz").exists()

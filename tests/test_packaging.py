@@ -30,6 +30,10 @@ def test_environment_yml_matches_pyproject():
     wanted.pop("torch")
     assert listed == wanted
     assert "-e ." in pip_section
+    # Binder / conda users get the CPU build of torch, not PyPI's CUDA wheel
+    assert "--extra-index-url https://download.pytorch.org/whl/cpu" in pip_section
+    assert pip_section.index("--extra-index-url https://download.pytorch.org/whl/cpu") < \
+        pip_section.index("torch==2.13.0")
 
 
 def test_makefile_installs_pinned_torch_first():

@@ -206,8 +206,10 @@ def show(meshes: "Sequence[trimesh.Trimesh] | trimesh.Trimesh", colors=None, lab
 
             doc = scene_html(meshes, colors, labels, layout=layout, opacity=opacity)
             w, h = (int(s) for s in window_size)
-            display(HTML(f'<iframe srcdoc="{_html.escape(doc, quote=True)}" width="{w}" '
-                         f'height="{h}" style="border:1px solid #ddd"></iframe>'))
+            # Inside a <div>: IPython warns ("Consider using IPython.display.IFrame") on HTML that
+            # starts with <iframe>, and IFrame takes a URL, not an inline document.
+            display(HTML(f'<div><iframe srcdoc="{_html.escape(doc, quote=True)}" width="{w}" '
+                         f'height="{h}" style="border:1px solid #ddd"></iframe></div>'))
         return plotter
     if plotter.notebook:
         plotter.show(jupyter_backend=backend, auto_close=False)
