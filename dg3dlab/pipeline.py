@@ -107,12 +107,10 @@ def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
     unit, norm = normalize_mesh(mesh)
     surface = sample_surface(unit, settings.n_points, seed=settings.seed)
     img, source = prompt_image(refiner, unit, image)
-    seconds["prepare"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
     cal, note = resolve_calibration(vae, calibration)
     name = cal.score if cal is not None else SCORE_NAME
     ood = check_score(score_points(vae, surface.points, surface.normals, settings, name), cal, note)
-    seconds["ood"] = time.perf_counter() - t0
+    seconds["prepare"] = time.perf_counter() - t0   # normalise, sample, prompt, OOD score
     t0 = time.perf_counter()
     traj, anchors = refine_latent(refiner, vae, surface.points, surface.normals, img, settings,
                                   progress)

@@ -2,10 +2,10 @@
 predicts a refinement that makes the shape worse.
 
     .venv/bin/python scripts/ood_calibration.py [--data runs/pairs-classroom-s0] [--out results/ood]
-        [--cache runs/ood-calibration] [--quick]        # ~45 min on 2 CPU cores; reruns reuse the cache
+        [--cache runs/ood-calibration] [--quick] [--report-only]   # ~55 min on 2 CPU cores; reruns reuse the cache
 
 1. **The training distribution.** Every training pair's coarse shape goes the user's path (normalise,
-   20 480 → 20 000 surface samples, encode: the refiner's starting latent) and each candidate score
+   20 000 surface samples, encode: the refiner's starting latent) and each candidate score
    is computed on it.
 2. **Held-out pairs** (in distribution) and **out-of-family meshes built here** (tori, knots, a
    spring, capsules, a box with holes, stacked and merged solids, a spiky sphere, a gyroid ball, the
@@ -312,35 +312,78 @@ def choose(stats: dict) -> str:
     return min(ties, key=lambda c: (COST[c], -stats[c]["auroc_hurt"]))
 
 
+def bar_figures(result: dict) -> dict:
+    """The chosen score's detection figures: hurt out-of-family meshes flagged, shipped samples
+    and held-out pairs flagged, and which hurt meshes it missed."""
+    win, st = result["chosen"], result["candidates"][result["chosen"]]
+    thr = st["threshold"]
+    hurt = {k: r for k, r in result["ood"].items() if r["hurt"]}
+    return {"hurt_flagged": st["ood_hurt_flagged"], "hurt": st["ood_hurt"],
+            "fraction": st["ood_hurt_flagged"] / max(st["ood_hurt"], 1),
+            "missed": sorted(k for k, r in hurt.items() if r[win] <= thr),
+            "flagged_not_hurt": sorted(k for k, r in result["ood"].items() if not r["hurt"] and r[win] > thr),
+            "shipped_flagged": st["shipped_flagged"], "heldout_flagged": st["heldout_flagged"]}
+
+
 def write_readme(path: Path, result: dict) -> None:
+    """results/ood/README.md from the result dict (also ``--report-only`` from calibration.json)."""
     st, win = result["candidates"], result["chosen"]
-    w = st[win]
+    w, bar = st[win], bar_figures(result)
+    ranked = sorted(st, key=lambda c: -st[c]["auroc_hurt"])
+    hurt_h = sum(r["hurt"] for r in result["heldout"].values())
     lines = [
         "# Out-of-distribution score of `dg3dlab refine`", "",
         f"Made by `{COMMAND}` (commit {result['commit']}, {result['minutes']:.0f} min on "
-        f"{result['cpus']} CPU cores); every figure below is in [`calibration.json`](calibration.json).", "",
+        f"{result['cpus']} CPU cores; a rerun reuses its cache under `runs/ood-calibration/`, and "
+        f"`{COMMAND} --report-only` rewrites this page from [`calibration.json`](calibration.json), "
+        "which holds every figure below and every shape's scores).", "",
         f"Refinement *hurts* when the refined Chamfer-L1 to the fine mesh exceeds {HURT_RATIO} × the "
-        "input's. Evaluated: the held-out pairs (in distribution) and out-of-family meshes made by the "
-        "script, each degraded with `sparse_view` (seed 0) and refined like `dg3dlab refine IN -o OUT`. "
-        f"Each candidate's threshold: the {PERCENTILE:g}th percentile of its score on the training "
-        "pairs' coarse shapes.", "",
+        f"input's (100 k points). Evaluated: the {len(result['heldout'])} held-out pairs (in "
+        f"distribution; {hurt_h} hurt) and {len(result['ood'])} out-of-family meshes made by the script "
+        f"({w['ood_hurt']} hurt), each fine mesh degraded with `sparse_view` (seed 0) and the coarse "
+        "one refined like `dg3dlab refine IN -o OUT` (default settings, prompt rendered from the input). "
+        f"Each candidate's threshold: the {PERCENTILE:g}th percentile of its score on the "
+        f"{st[win]['n_train']} training pairs' coarse shapes (`vae_chamfer`: {st['vae_chamfer']['n_train']} "
+        f"of them; `latent_knn`: the {st['latent_knn']['n_train']} odd ones, scored against a token bank "
+        "of the even ones).", "",
         "| candidate | AUROC (hurts) | AUROC (out-of-family vs held-out) | threshold | hurt out-of-family flagged | "
         "held-out flagged | shipped samples flagged |", "|---|---|---|---|---|---|---|"]
-    for c, s in sorted(st.items(), key=lambda kv: -kv[1]["auroc_hurt"]):
+    for c in ranked:
+        s = st[c]
         lines.append(f"| `{c}`{' (chosen)' if c == win else ''} | {s['auroc_hurt']:.3f} | "
                      f"{s['auroc_ood_vs_heldout']:.3f} | {s['threshold']:.4g} | "
                      f"{s['ood_hurt_flagged']} / {s['ood_hurt']} | {s['heldout_flagged']} / {s['heldout']} | "
-                     f"{len(s['shipped_flagged'])} / {result['n_shipped']} |")
-    lines += ["", f"Chosen: `{win}` (highest AUROC; a cheaper score wins a tie within 0.005). Its "
-              f"threshold {w['threshold']:.4f} ships in `data_samples/checkpoints/refiner_classroom.ood.json`.", "",
-              "| out-of-family mesh | input CD-L1 | refined CD-L1 | ratio | hurts | score | flagged |",
+                     f"{len(s['shipped_flagged'])} / {result['n_shipped']}"
+                     + (f" ({', '.join(s['shipped_flagged'])})" if s["shipped_flagged"] else "") + " |")
+    vae_side = [c for c in ranked if c.startswith("vae_")]
+    spread = st[vae_side[0]]["auroc_hurt"] - st[vae_side[-1]]["auroc_hurt"]
+    lines += ["", f"**Which predicts it.** The three scores of how well the VAE reconstructs the input "
+              f"rank alike (AUROC within {spread:.3f} of each other); the refiner-side ones do not "
+              f"predict a bad refinement (`velocity` {st['velocity']['auroc_hurt']:.3f}, `latent_knn` "
+              f"{st['latent_knn']['auroc_hurt']:.3f}: chance is 0.5). Rule, fixed before the run: the "
+              "highest AUROC wins, and within 0.005 the cheaper score (the two surface-error statistics "
+              f"cost the same). Chosen: `{win}`; at its threshold it also warns on no shipped sample "
+              f"and {w['heldout_flagged']} held-out pair(s), where `vae_surface_error` warns on "
+              f"{len(st['vae_surface_error']['shipped_flagged'])} shipped sample(s) and "
+              f"{st['vae_surface_error']['heldout_flagged']} held-out pair(s). The threshold "
+              f"{w['threshold']:.4f} ships in `data_samples/checkpoints/refiner_classroom.ood.json`.", "",
+              f"**Detection.** The warning fires on {bar['hurt_flagged']} of the {bar['hurt']} "
+              f"out-of-family meshes whose refinement hurts ({100 * bar['fraction']:.0f} %), on "
+              f"{len(bar['shipped_flagged'])} of the {result['n_shipped']} shipped samples and on "
+              f"{bar['heldout_flagged']} of the {len(result['heldout'])} held-out pairs. Missed: "
+              f"{', '.join(bar['missed']) or 'none'}; flagged although refinement did not hurt: "
+              f"{', '.join(bar['flagged_not_hurt']) or 'none'}. With {bar['hurt']} hurt meshes one "
+              f"more or one fewer warning moves that rate by {100 / max(bar['hurt'], 1):.0f} points; "
+              "the held-out pairs come from the same generator as the training ones.", "",
+              "| out-of-family mesh | input CD-L1 | refined CD-L1 | ratio | hurts | score | warns |",
               "|---|---|---|---|---|---|---|"]
     for k, r in result["ood"].items():
         lines.append(f"| {k} | {r['cd_input']:.4f} | {r['cd_refined']:.4f} | {r['ratio']:.2f} | "
                      f"{'yes' if r['hurt'] else 'no'} | {r[win]:.4f} | {'yes' if r[win] > w['threshold'] else 'no'} |")
-    hurt_h = sum(r["hurt"] for r in result["heldout"].values())
-    lines += ["", f"Held-out pairs: {hurt_h} of {len(result['heldout'])} hurt; shipped samples' scores "
-              f"{min(r[win] for r in result['shipped'].values()):.4f} … {max(r[win] for r in result['shipped'].values()):.4f}.", ""]
+    lines += ["", "| shipped sample | score | warns |", "|---|---|---|"]
+    for k, r in result["shipped"].items():
+        lines.append(f"| {k} | {r[win]:.4f} | {'yes' if r[win] > w['threshold'] else 'no'} |")
+    lines.append("")
     path.write_text("\n".join(lines))
 
 
@@ -352,7 +395,14 @@ def main() -> None:
     p.add_argument("--cache", default="runs/ood-calibration")
     p.add_argument("--calibration", default=None, help="default: beside the shipped refiner")
     p.add_argument("--quick", action="store_true", help="20 training, 6 held-out shapes: a check that it runs")
+    p.add_argument("--report-only", action="store_true",
+                   help="only rewrite README.md from the calibration.json in --out")
     args = p.parse_args()
+    if args.report_only:
+        out = Path(args.out)
+        write_readme(out / "README.md", json.loads((out / "calibration.json").read_text()))
+        print((out / "README.md").read_text())
+        return
     t0 = time.perf_counter()
     torch.manual_seed(0)
     vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())

@@ -169,3 +169,13 @@ def test_eval_flow_and_eval_vae_take_any_folder_and_split(smoke_vae, smoke_pairs
     assert main(["eval-vae", "--ckpt", str(smoke_vae[1]), "--split", "heldout", *common]) == 0
     held = len(PairDataset(smoke_pairs, "heldout"))
     assert capsys.readouterr().out.startswith(f"{held} shapes, split heldout, of {smoke_pairs}")
+
+
+def test_calibrate_scores_every_training_shape_along_the_users_path(smoke_vae, smoke_pairs):
+    from dg3dlab.data.pairs import PairDataset
+
+    cal, rows = ood.calibrate(smoke_vae[0], smoke_pairs, "train", percentile=50)
+    train = PairDataset(smoke_pairs, "train")
+    assert cal.n_shapes == len(rows) == len(train) and cal.vae_sha256 == weights_digest(smoke_vae[0])
+    assert cal.threshold == pytest.approx(np.median([r["score"] for r in rows]))
+    assert rows[0]["score"] == ood.score_mesh(smoke_vae[0], train[0].coarse_mesh)   # deterministic

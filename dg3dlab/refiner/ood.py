@@ -1,20 +1,23 @@
 """Does an input look like the shapes the models were trained on? The out-of-distribution score of
 ``dg3dlab refine``.
 
-**The score** (``vae_surface_error``): encode the input's unit-box surface samples exactly as the
-refiner's starting point is encoded (the coarse latent z0 and its anchors), query the decoded SDF
-at surface samples of the input, and take the mean |SDF| (unit-box units). The VAE describes a
+**The score** (``vae_surface_error_p90``, the shipped calibration's): encode the input's unit-box
+surface samples exactly as the refiner's starting point is encoded (the coarse latent z0 and its
+anchors), query the decoded SDF at 4 096 surface samples of the input, and take the 90th
+percentile of |SDF| (unit-box units; ``vae_surface_error`` is their mean). The VAE describes a
 shape like its training families with a field that is near zero on the shape's surface; on a shape
 unlike them the field misses the surface, and every state of the flow is decoded by that same VAE.
-The query needs no marching cubes: 4 096 decoder queries, a fraction of a second on a CPU.
+The query needs no marching cubes: a fraction of a second on a CPU.
 
 **The calibration** holds the score of every training pair's coarse shape, computed along the
 user's path (normalise, sample, encode, score: :func:`score_mesh`), and a threshold at a fixed
 percentile of them (the 99th). It is a small JSON file beside the refiner checkpoint
 (``<refiner>.ood.json``: :func:`calibration_path`), keyed by the VAE's weights digest, since the
-score reads the VAE only. ``scripts/ood_calibration.py`` writes it and measures, on held-out pairs
-and on meshes from outside the families, how well the score predicts a refinement that makes the
-shape worse (``results/ood/``).
+score reads the VAE only, and it names its score. ``scripts/ood_calibration.py`` writes it and
+measures, on held-out pairs and on meshes from outside the families, how well each candidate score
+predicts a refinement that makes the shape worse (``results/ood/README.md``): the VAE's own
+reconstruction error does; the refiner's velocity and the latent's distance to training latents
+do not.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.vae.model import VecSetVAE
 
-SCORE_NAME = "vae_surface_error"
+SCORE_NAME = "vae_surface_error_p90"   # the score used without a calibration naming one
 SCORE_POINTS = 4096            # decoder queries per score
 CALIBRATION_SUFFIX = ".ood.json"
 DEFAULT_PERCENTILE = 99.0
