@@ -8,7 +8,7 @@ import torch
 from dg3dlab.bench.suite import TARGETS, format_summary
 from dg3dlab.bench.common import BenchRow
 from dg3dlab.bench.mfu import MFU_ERROR
-from dg3dlab.bench.models import count_flops
+from dg3dlab.bench.models import count_flops, training_step
 
 
 def test_flop_counter_counts_a_matmul_and_a_linear_exactly():
@@ -141,17 +141,7 @@ def _tiny_step_fn(bf16: bool):
     opt = torch.optim.SGD(model.parameters(), lr=1e-3)
     x = torch.randn(512, 256)
 
-    def fwd_bwd():
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            loss = model(x).square().mean()
-        loss.backward()
-
-    def step():
-        opt.zero_grad(set_to_none=True)
-        fwd_bwd()
-        opt.step()
-
-    return step, fwd_bwd
+    return training_step(lambda: model(x).square().mean(), opt, bf16)
 
 
 def _mfu_problems(obj, path="") -> list[str]:

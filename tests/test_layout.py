@@ -140,7 +140,8 @@ def test_every_module_has_a_docstring():
 # Words about the work that made the repository, not about the software.
 PROCESS_WORDS = re.compile(
     r"\bsessions? \d|\b(?:this|that|next|earlier|previous|later|each|every|one) session\b"
-    r"|\bthis VM\b|\bthe issue\b|\bthe (?:project's )?bar\b|\.\./shared|(?-i:\bDESIGN\.md\b)", re.I)
+    r"|\bthis\s+VM\b|\bthe\s+issue\b|\bthe\s+(?:project's\s+)?bar\b|\.\./shared|(?-i:\bDESIGN\.md\b)",
+    re.I)
 
 
 def _prose_files():

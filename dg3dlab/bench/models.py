@@ -42,6 +42,22 @@ def count_flops(fn) -> int:
     return int(counter.get_total_flops())
 
 
+def training_step(loss_fn, opt, bf16: bool):
+    """(step, fwd_bwd) for timing: ``fwd_bwd()`` runs ``loss_fn()`` (under bf16 autocast if asked)
+    and its backward pass; ``step()`` is a whole optimiser step around it."""
+    def fwd_bwd():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = loss_fn()
+        loss.backward()
+
+    def step():
+        opt.zero_grad(set_to_none=True)
+        fwd_bwd()
+        opt.step()
+
+    return step, fwd_bwd
+
+
 def _vae_step_fn(bf16: bool, train_overrides: dict | None = None, **model_overrides):
     """A classroom VAE training step on a random batch (``model_overrides``: VAEConfig fields;
     ``train_overrides``: VAETrainConfig fields, e.g. ``batch_size`` or ``n_sdf_queries``)."""
@@ -62,17 +78,7 @@ def _vae_step_fn(bf16: bool, train_overrides: dict | None = None, **model_overri
     batch = {"points": pts, "normals": torch.nn.functional.normalize(pts, dim=-1),
              "queries": torch.rand(b, q, 3, generator=g) - 0.5, "sdf": torch.rand(b, q, generator=g) * 0.1}
 
-    def fwd_bwd():
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            loss = vae_loss(model, batch, tc, g, query_seed=0)[0]
-        loss.backward()
-
-    def step():
-        opt.zero_grad(set_to_none=True)
-        fwd_bwd()
-        opt.step()
-
-    return step, fwd_bwd
+    return training_step(lambda: vae_loss(model, batch, tc, g, query_seed=0)[0], opt, bf16)
 
 
 def _dit_step_fn(bf16: bool):
@@ -94,17 +100,7 @@ def _dit_step_fn(bf16: bool):
              "anchors": torch.rand(shape[:2] + (3,), generator=g) - 0.5}
     rng = np.random.default_rng(0)
 
-    def fwd_bwd():
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            loss = flow_loss(model, batch, cfg, rng, g)
-        loss.backward()
-
-    def step():
-        opt.zero_grad(set_to_none=True)
-        fwd_bwd()
-        opt.step()
-
-    return step, fwd_bwd
+    return training_step(lambda: flow_loss(model, batch, cfg, rng, g), opt, bf16)
 
 
 EMULATED_BF16_NOTE = ("emulated bf16: no MFU (its matmul rate is a software path, not the "

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
-from dg3dlab.experiments.frechet import polynomial_kernel
+from dg3dlab.experiments.frechet import MultiViewFeatures, multiview_difference_fn
 from dg3dlab.experiments.stats import bootstrap_set_difference, paired_bootstrap
 from dg3dlab.metrics import KEYS, LABELS
 
@@ -68,26 +68,18 @@ def _interval_dict(interval) -> dict:
             "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n}
 
 
-class _KernelKID:
-    """KID of a row's renders against the fine renders on any resample of the shapes, from kernel
-    matrices computed once (views × seeds): a resample is an index gather, so 500 resamples of
-    a 40-shape, 20-view, 3-seed row take about a second instead of minutes."""
+def _seed_averaged_kid(features: dict, row: str, seeds: list[int]):
+    """``fn(idx) -> (row KID, full KID)`` on the shapes ``idx``, each averaged over the seeds
+    (:func:`~dg3dlab.experiments.frechet.multiview_difference_fn` per seed)."""
+    fine = MultiViewFeatures(features["fine"], "")
+    fns = [multiview_difference_fn(MultiViewFeatures(features[(row, s)], ""),
+                                   MultiViewFeatures(features[(REFERENCE_ROW, s)], ""), fine, "kid")
+           for s in seeds]
 
-    def __init__(self, row_features: list[np.ndarray], fine: np.ndarray):
-        # row_features: per seed (V, N, D); fine: (V, N, D)
-        self.kxx = [[polynomial_kernel(f[v], f[v]) for v in range(len(f))] for f in row_features]
-        self.kxy = [[polynomial_kernel(f[v], fine[v]) for v in range(len(f))] for f in row_features]
-        self.kyy = [polynomial_kernel(fine[v], fine[v]) for v in range(len(fine))]
-
-    def __call__(self, idx: np.ndarray) -> float:
-        n = len(idx)
-        off = ~np.eye(n, dtype=bool)   # i ≠ j by position: a repeated shape still counts once per draw
-        values = []
-        for kxx, kxy in zip(self.kxx, self.kxy):
-            per_view = [kxx[v][np.ix_(idx, idx)][off].mean() + self.kyy[v][np.ix_(idx, idx)][off].mean()
-                        - 2 * kxy[v][np.ix_(idx, idx)].mean() for v in range(len(kxx))]
-            values.append(np.mean(per_view))
-        return float(np.mean(values))
+    def fn(idx):
+        values = np.array([f(idx) for f in fns])                        # (seeds, 2)
+        return float(values[:, 0].mean()), float(values[:, 1].mean())
+    return fn
 
 
 def compare_to_reference(results: dict, rows: list[str], seeds: list[int], features=None,
@@ -100,20 +92,17 @@ def compare_to_reference(results: dict, rows: list[str], seeds: list[int], featu
         return {}
     ref = [results[(REFERENCE_ROW, s)] for s in seeds]
     out = {}
-    ref_kid = None
-    if features is not None and "fine" in features and features["fine"].shape[1] >= 3:
-        ref_kid = _KernelKID([features[(REFERENCE_ROW, s)] for s in seeds], features["fine"])
+    with_kid = features is not None and "fine" in features and features["fine"].shape[1] >= 3
     for row in rows:
         if row == REFERENCE_ROW:
             continue
         rs = [results[(row, s)] for s in seeds]
         diffs = {k: _interval_dict(paired_bootstrap(_per_shape_mean(rs, k), _per_shape_mean(ref, k),
                                                     n_boot=n_boot)) for k in KEYS}
-        if ref_kid is not None and all((row, s) in features for s in seeds):
-            row_kid = _KernelKID([features[(row, s)] for s in seeds], features["fine"])
-            n = features["fine"].shape[1]
+        if with_kid and all((r, s) in features for r in (row, REFERENCE_ROW) for s in seeds):
             diffs["kid"] = _interval_dict(bootstrap_set_difference(
-                lambda idx: (row_kid(idx), ref_kid(idx)), n, n_boot=min(n_boot, 500)))
+                _seed_averaged_kid(features, row, seeds), features["fine"].shape[1],
+                n_boot=min(n_boot, 500)))
         out[row] = diffs
     return out
 
