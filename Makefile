@@ -19,7 +19,7 @@ demo: setup
 	$(VENV)/bin/dg3dlab demo --out out/demo
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 lab: setup
 	$(VENV)/bin/jupyter lab notebooks/

@@ -36,7 +36,18 @@ def test_demo_runs_on_a_samples_folder(tiny_samples, tmp_path, monkeypatch, caps
     assert "picture:" in capsys.readouterr().out
     result = json.loads((tmp_path / "demo" / "demo.json").read_text())
     assert [r["family"] for r in result["rows"]] == ["gear", "vase"]
-    assert all(0 < r["iou"] <= 1 and 0 <= r["fscore"] <= 1 for r in result["rows"])
+    # Each row is the coarse sample against its fine one: recomputed here from the files with
+    # trimesh's own sampler and scipy's k-d tree (another sampling, so a tolerance).
+    from scipy.spatial import cKDTree
+
+    for row, s in zip(result["rows"], list_samples(tiny_samples)):
+        coarse, fine = load_mesh(s.coarse), load_mesh(s.fine)
+        a, b = (np.asarray(m.sample(50_000, seed=7), float) for m in (coarse, fine))
+        ab, ba = cKDTree(b).query(a)[0], cKDTree(a).query(b)[0]
+        assert row["chamfer_l1"] == pytest.approx(0.5 * (ab.mean() + ba.mean()), rel=0.05), row["family"]
+        fscore = 2 / (1 / (ab < 0.01).mean() + 1 / (ba < 0.01).mean())
+        assert row["fscore"] == pytest.approx(fscore, abs=0.03), row["family"]
+        assert 0.3 < row["iou"] < 1.0          # a degraded partner: overlapping, never identical
     from PIL import Image
 
     img = np.asarray(Image.open(tmp_path / "demo" / "demo.png"))

@@ -10,7 +10,6 @@ from dg3dlab.core.checkpoint import load_checkpoint
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.core.errors import CheckpointError
-from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.core.training import WeightEMA, lr_factor, state_path
 from dg3dlab.vae.train import build_vae_from_checkpoint, train_vae
 from dg3dlab.vae.config import vae_presets
@@ -106,12 +105,6 @@ def test_reconstruct_and_token_subset(trained, pairs):
     assert enc.z.shape == (1, MODEL.n_tokens, MODEL.latent_channels)
     again = encode_surface(model, pair.fine_points, pair.fine_normals, seed=1)
     assert torch.equal(enc.z, again.z)                          # deterministic given the seed
-    try:   # the narrow-band decode equals the dense one where the dense field is near zero
-        dense = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1)
-        band = reconstruct(model, pair.fine_points, pair.fine_normals, 24, seed=1, narrow_band=0.03)
-        assert abs(len(band.faces) - len(dense.faces)) <= 0.2 * len(dense.faces)
-    except EmptySurfaceError:
-        pass   # a 12-step smoke VAE may not produce a surface at all
     _mesh, kept = decode_token_subset(model, pair.fine_points, pair.fine_normals,
                                       keep=lambda q: (q > 0).all(axis=1), resolution=24)
     assert len(kept) < MODEL.n_tokens and (kept > 0).all()
@@ -293,3 +286,26 @@ def test_ema_checkpoint_is_the_average_and_training_is_unchanged(trained, pairs,
     train_vae(again, MODEL, cfg, pairs, resume=True, progress=False)
     resumed = _weights(again)
     assert all(torch.equal(resumed[k], shipped[k]) for k in shipped)
+
+
+def test_narrow_band_decode_matches_the_dense_one():
+    """The shipped VAE on a shipped sample (it always draws a surface): the narrow-band decode
+    (only cells near the coarse surface) gives the dense decode's mesh."""
+    from dg3dlab.data.samples import default_vae_checkpoint, list_samples
+    from dg3dlab.geometry.io import load_mesh, normalize_mesh
+    from dg3dlab.geometry.sampling import sample_surface
+    from scipy.spatial import cKDTree
+
+    model, _ = build_vae_from_checkpoint(default_vae_checkpoint())
+    sample = {s.family: s for s in list_samples()}["crate"]
+    unit, _ = normalize_mesh(load_mesh(sample.fine))
+    surface = sample_surface(unit, 8192, seed=0)
+    dense = reconstruct(model, surface.points, surface.normals, 40, seed=1)
+    band = reconstruct(model, surface.points, surface.normals, 40, seed=1, narrow_band=0.05)
+    assert len(dense.faces) > 1000
+    # Marching cubes on the same values gives the same vertices: every band vertex is a dense one,
+    # and the dense vertices the band lacks (surfaces far from the input, if any) are few.
+    band_to_dense = cKDTree(dense.vertices).query(band.vertices)[0]
+    dense_to_band = cKDTree(band.vertices).query(dense.vertices)[0]
+    assert band_to_dense.max() < 1e-5
+    assert (dense_to_band < 1e-5).mean() > 0.98

@@ -12,7 +12,7 @@ import sys
 from dg3dlab.cli import argtypes as arg
 from dg3dlab.cli.commands import (cmd_pairs, cmd_degrade, cmd_compare, cmd_curation_table,
                                   cmd_samples, cmd_demo, cmd_train_vae, cmd_eval_vae,
-                                  cmd_train_flow, cmd_eval_flow, cmd_ablate, cmd_refine, cmd_bench,
+                                  cmd_train_flow, cmd_eval_flow, cmd_ablate, cmd_table2, cmd_refine, cmd_bench,
                                   cmd_info)
 from dg3dlab.core.distributed import teardown
 from dg3dlab.core.errors import Dg3dError
@@ -237,6 +237,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "guidance 4) beside ours")
     s.add_argument("--quiet", action="store_true", help="no progress bars")
     s.set_defaults(func=cmd_ablate)
+
+    s = sub.add_parser("table2", help="the paper's Table 2 beside ablation folders of each protocol")
+    s.add_argument("--from", dest="sources", action="append", required=True, type=arg.labelled_folder,
+                   metavar="LABEL=FOLDER",
+                   help="an ablation folder and its column label, e.g. paper=results/ablation-paper "
+                        "(repeat for each protocol)")
+    s.add_argument("--out", required=True, type=arg.output_dir,
+                   help="output folder for table2.md, table2.json and table2.png")
+    s.set_defaults(func=cmd_table2)
 
     s = sub.add_parser("refine", help="refine any coarse mesh (+ optional prompt image)")
     s.add_argument("input", help="mesh file (OBJ/PLY/STL/OFF/GLB)")

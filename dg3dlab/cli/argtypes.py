@@ -87,6 +87,16 @@ def output_dir(text: str) -> str:
     return text
 
 
+def labelled_folder(text: str) -> tuple[str, str]:
+    """``LABEL=FOLDER``, an existing folder with its column label (e.g. paper=results/ablation-paper)."""
+    label, sep, folder = text.partition("=")
+    if not sep or not label.strip() or not folder.strip():
+        raise argparse.ArgumentTypeError(f"expected LABEL=FOLDER, not {text!r}")
+    if not Path(folder).is_dir():
+        raise argparse.ArgumentTypeError(f"{folder} is not a folder")
+    return label.strip(), folder
+
+
 def _writable_parent(path: Path, text: str) -> None:
     for parent in path.absolute().parents:   # the nearest one that exists must be a folder
         if parent.exists():

@@ -34,6 +34,7 @@ from dg3dlab.data.resolve import training_pairs
 from dg3dlab.data.samples import (default_paper_vae_checkpoint, default_refiner_checkpoint, default_vae_checkpoint,
                                   export_samples)
 from dg3dlab.experiments.ablation import ABLATION_PRESETS, ROWS, known_rows, rewrite_report, run_ablation
+from dg3dlab.experiments.table2 import write_table2
 from dg3dlab.geometry.io import load_mesh, normalize_mesh, save_mesh
 from dg3dlab.metrics import compare_meshes
 from dg3dlab.pipeline import load_image, refine_mesh
@@ -292,6 +293,16 @@ def cmd_ablate(args) -> int:
         "machine": machine()})
     print((out / "ablation.md").read_text())
     print(f"{out}: ablation.json, ablation.csv, ablation.md, bars.png, curves.png")
+    return 0
+
+
+def cmd_table2(args) -> int:
+    """Write and print the paper's Table 2 beside the given ablation folders."""
+    folders = dict(args.sources)
+    if len(folders) != len(args.sources):
+        raise UsageError("table2: each --from needs its own label")
+    print(write_table2(folders, Path(args.out)))
+    print(f"{args.out}: table2.md, table2.json, table2.png")
     return 0
 
 
