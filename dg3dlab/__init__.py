@@ -18,6 +18,7 @@ imports included):
   pipeline     refine a user's mesh: mesh (+ image) → refined mesh in its own frame
   viz          static pictures, 3D views, demo figures
   workbench    the notebooks' model loader
+  course       checks of the notebooks' "Try it" answers
   bench        benchmarks of the hot paths against baselines
   cli          the ``dg3dlab`` command
 

@@ -14,7 +14,7 @@ PACKAGE = ROOT / "dg3dlab"
 
 # Bottom to top, as dg3dlab/__init__.py states them: a module may import its own floor and below.
 FLOORS = ("_compat", "core", "geometry", "metrics", "data", "nn", "vae", "refiner", "experiments",
-          "pipeline", "viz", "workbench", "bench", "cli")
+          "pipeline", "viz", "workbench", "course", "bench", "cli")
 
 
 def _modules() -> dict[str, Path]:
