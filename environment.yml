@@ -22,6 +22,7 @@ dependencies:
       - pyvista>=0.44
       - matplotlib>=3.8
       - ipywidgets>=8.1
+      - k3d>=3.2,<4
       - tqdm>=4.66
       - pillow>=10.0
       - fast-simplification>=0.1.7

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -101,12 +100,12 @@ def test_pick_backend_is_static_under_smoke_and_static_flags(monkeypatch):
     monkeypatch.setattr(viewer, "_in_ipykernel", lambda: True)        # as if inside a live kernel
     monkeypatch.delenv("PYTEST_CURRENT_TEST", raising=False)
     monkeypatch.setenv("JPY_SESSION_NAME", "/lab/notebook.ipynb")
-    monkeypatch.setenv("DG3DLAB_VIEWER", "webgl")
+    monkeypatch.setenv("DG3DLAB_VIEWER", "k3d")
     for flag in ("DG3DLAB_SMOKE", "DG3DLAB_STATIC"):
         monkeypatch.setenv(flag, "1")
         assert viewer.pick_backend() == "static"
         monkeypatch.delenv(flag)
-    assert viewer.pick_backend() == "webgl"
+    assert viewer.pick_backend() == "k3d"
 
 
 def test_pick_backend_rules(monkeypatch):
@@ -121,108 +120,10 @@ def test_pick_backend_rules(monkeypatch):
     monkeypatch.delenv("JPY_SESSION_NAME", raising=False)
     assert viewer.pick_backend() == "static"                         # nbclient / nbconvert: no server
     monkeypatch.setenv("JPY_SESSION_NAME", "/lab/notebook.ipynb")    # a kernel JupyterLab started
-    expected = "html" if viewer.pyvista_html_available() else "webgl"
-    assert viewer.pick_backend() == expected
+    assert viewer.pick_backend() == "k3d"
     monkeypatch.setenv("DG3DLAB_VIEWER", "nonsense")
     with pytest.raises(ValueError, match="DG3DLAB_VIEWER"):
         viewer.pick_backend()
-
-
-def _two_meshes():
-    box = trimesh.creation.box((0.5, 0.4, 0.3))
-    sphere = trimesh.creation.icosphere(2, radius=0.25)
-    sphere.apply_translation([0.05, 0.1, -0.02])
-    return box, sphere
-
-
-def _scene_json(text: str) -> dict:
-    m = re.search(r'<script type="application/json" id="dg3d-scene">(.*?)</script>', text, re.S)
-    assert m, "no inlined scene data"
-    return json.loads(m.group(1))
-
-
-@pytest.mark.parametrize("layout", ["row", "overlay"])
-def test_export_html_is_self_contained_and_holds_the_vertices(tmp_path, layout):
-    from dg3dlab.viz.viewer import export_html
-
-    box, sphere = _two_meshes()
-    path = export_html([box, sphere], tmp_path / "scene.html", labels=["box", "a </script> label"],
-                       layout=layout, colors=["lightgrey", (255, 99, 71)])
-    assert [p.name for p in tmp_path.iterdir()] == ["scene.html"]    # atomic: no temp file left
-    text = path.read_text(encoding="utf-8")
-    assert "http://" not in text and "https://" not in text          # nothing fetched at view time
-    assert not re.search(r"<script[^>]*\bsrc\s*=", text, re.I)
-    assert not re.search(r"<link\b", text, re.I)
-    assert not re.search(r"\bimport\s*\(|\bfetch\s*\(|XMLHttpRequest", text)
-    scene = _scene_json(text)
-    assert scene["layout"] == layout
-    assert [m["label"] for m in scene["meshes"]] == ["box", "a </script> label"]
-    for mesh, stored in zip((box, sphere), scene["meshes"]):
-        v = np.asarray(stored["vertices"]).reshape(-1, 3)
-        assert np.allclose(v, mesh.vertices, atol=1e-5)
-        assert np.array_equal(np.asarray(stored["faces"]).reshape(-1, 3), mesh.faces)
-    assert np.allclose(scene["meshes"][1]["color"], [1.0, 99 / 255, 71 / 255], atol=1e-3)
-
-
-@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed")
-def test_exported_viewer_script_runs_against_a_stub_webgl(tmp_path):
-    """Execute the page's script in node with a stub DOM/WebGL: it parses, uploads both meshes,
-    draws each once per frame, reacts to a drag and a wheel, and keeps every vertex on screen."""
-    from dg3dlab.viz.viewer import export_html
-
-    box, sphere = _two_meshes()
-    page = export_html([box, sphere], tmp_path / "scene.html", labels=["box", "sphere"])
-    runner = tmp_path / "run.js"
-    runner.write_text(textwrap.dedent(r"""
-        const fs = require("fs"), vm = require("vm");
-        const html = fs.readFileSync(process.argv[2], "utf8");
-        const data = html.match(/<script type="application\/json" id="dg3d-scene">([\s\S]*?)<\/script>/)[1];
-        const code = html.match(/<script>\n([\s\S]*?)<\/script><\/body>/)[1];
-        const calls = {}, mats = [];
-        const gl = new Proxy({}, {get(t, name) {
-          if (name === "getShaderParameter" || name === "getProgramParameter") return () => true;
-          if (typeof name === "string" && /^[A-Z_0-9]+$/.test(name)) return 1;
-          return (...a) => {
-            calls[name] = (calls[name] || 0) + 1;
-            if (name === "bufferData") for (const x of a[1]) if (!Number.isFinite(x)) throw new Error("NaN in buffer");
-            if (name === "uniformMatrix4fv") mats.push(Array.from(a[2]));
-            return {};
-          };
-        }});
-        const listeners = {};
-        function el(id) { return {id, style: {}, textContent: id === "dg3d-scene" ? data : "", clientWidth: 600,
-          clientHeight: 400, width: 0, height: 0, children: [], appendChild(c) { this.children.push(c); },
-          addEventListener(ev, fn) { listeners[ev] = fn; }, getContext() { return gl; }, setPointerCapture() {}}; }
-        const els = {"dg3d-scene": el("dg3d-scene"), view: el("view"), labels: el("labels")};
-        const frames = [];
-        const sandbox = {document: {getElementById: (id) => els[id], createElement: () => el("x"), body: el("body")},
-          window: {devicePixelRatio: 1, addEventListener() {}, requestAnimationFrame: (f) => frames.push(f)},
-          Math, JSON, Float32Array, Object};
-        vm.createContext(sandbox); vm.runInContext(code, sandbox);
-        frames.shift()();
-        const first = calls.drawArrays;
-        const sc = JSON.parse(data), mv = mats[0], pr = mats[1];
-        const ap = (m, v) => { const r = [0, 0, 0, 0];
-          for (let j = 0; j < 4; j++) for (let k = 0; k < 4; k++) r[j] += m[k * 4 + j] * v[k]; return r; };
-        let ndc = 0;
-        for (const m of sc.meshes) for (let i = 0; i < m.vertices.length; i += 3) {
-          const c = ap(pr, ap(mv, [m.vertices[i] - sc.center[0], m.vertices[i + 1] - sc.center[1],
-                                   m.vertices[i + 2] - sc.center[2], 1]));
-          ndc = Math.max(ndc, Math.abs(c[0] / c[3]), Math.abs(c[1] / c[3])); }
-        listeners.pointerdown({clientX: 10, clientY: 10, button: 0, shiftKey: false, pointerId: 1});
-        listeners.pointermove({clientX: 60, clientY: 30});
-        listeners.wheel({deltaY: 120, preventDefault() {}});
-        frames.shift()();
-        console.log(JSON.stringify({first, total: calls.drawArrays, buffers: calls.bufferData, ndc,
-                                    labels: els.labels.children.map((c) => c.textContent)}));
-    """))
-    out = subprocess.run(["node", str(runner), str(page)], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    result = json.loads(out.stdout.strip().splitlines()[-1])
-    assert result["first"] == 2 and result["total"] == 4            # one draw per mesh per frame
-    assert result["buffers"] == 4                                    # positions + normals per mesh
-    assert result["labels"] == ["box", "sphere"]
-    assert 0.2 < result["ndc"] < 1.0                                 # in view, not a speck
 
 
 @pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1",
@@ -253,7 +154,7 @@ def test_show_static_renders_rows_and_overlays_in_a_subprocess():
 def test_show_and_export_reject_bad_arguments(tmp_path):
     from dg3dlab.viz.viewer import export_html, show
 
-    box, sphere = _two_meshes()
+    box, sphere = trimesh.creation.box((0.5, 0.4, 0.3)), trimesh.creation.icosphere(2, radius=0.25)
     with pytest.raises(ValueError, match="layout"):
         export_html([box], tmp_path / "x.html", layout="grid")
     with pytest.raises(ValueError, match="labels"):

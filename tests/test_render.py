@@ -1,9 +1,11 @@
-"""Tests for dg3dlab.geometry.render (Embree ray casting) and dg3dlab.viz.headless (pyvista/EGL)."""
+"""Tests for dg3dlab.geometry.render (Embree ray casting), dg3dlab.viz.headless (pyvista/EGL) and
+dg3dlab.viz.viewer (static pictures, the k3d scene and its HTML export)."""
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -286,3 +288,109 @@ def test_vae_preview_captions_each_panel_with_its_own_distance(tmp_path, monkeyp
     assert [ax.get_title() for ax in column[1:]] == ["", "", ""]
     assert [ax.get_xlabel() for ax in column[1:]] == ["CD-L1 0.0071", "CD-L1 0.0123", "empty decode"]
     assert seen["rows"] == ["fine (target)", "VAE(fine)", "coarse input", "VAE(coarse)"]
+
+
+@pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1", reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
+def test_static_views_are_readable_on_white():
+    """viewer.show's static picture of a typical scene (a unit-box sphere, 500 query points as
+    notebook 03 makes them) is mostly ink, not white: points drawn a few pixels wide, a
+    light-grey ghost at opacity 0.35 darkened. Ink: a pixel 40 levels off white; the overlay's
+    legend box is left out. (The hand-written viewer's octahedra covered 0.8 % alone.)"""
+    code = textwrap.dedent(
+        """
+        import numpy as np, trimesh
+        from dg3dlab.viz.glyphs import links_mesh, points_mesh
+        from dg3dlab.viz.viewer import show
+        rng = np.random.default_rng(0)
+        sphere = trimesh.creation.icosphere(3, radius=0.5)
+        pts = rng.uniform(-0.6, 0.6, (500, 3))
+        near = pts + rng.normal(scale=0.02, size=pts.shape)
+
+        def ink(meshes, legend_rows=0, **kw):
+            pl = show(meshes, backend="static", window_size=(400, 300), **kw)
+            img = np.asarray(pl.last_image).astype(int)
+            pl.close()
+            assert img.shape == (300, 400, 3), img.shape
+            dark = np.abs(img - 255).max(axis=2) > 40
+            if legend_rows:
+                dark[: int(0.1 * legend_rows * 300) + 2, : int(0.3 * 400) + 2] = False
+            return float(dark.mean())
+
+        print("mesh+points", ink([sphere, points_mesh(pts, 0.006)], layout="row"))
+        print("points", ink([points_mesh(pts, 0.006)], layout="row"))
+        print("overlay", ink([sphere, points_mesh(pts, 0.006), points_mesh(near, 0.006),
+                              links_mesh(pts, near, 0.0025)], layout="overlay", legend_rows=4,
+                             colors=["lightgrey", "royalblue", "darkorange", "black"],
+                             opacity=[0.35, 1.0, 1.0, 1.0]))
+        """
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=180)
+    assert out.returncode == 0, f"rc={out.returncode}\nstdout:{out.stdout}\nstderr:{out.stderr[-3000:]}"
+    share = {line.split()[0]: float(line.split()[1]) for line in out.stdout.splitlines() if line.strip()}
+    assert share["mesh+points"] >= 0.12, share     # measured 0.155 (hand-written viewer 0.094)
+    assert share["points"] >= 0.03, share          # 0.071 (0.008)
+    assert share["overlay"] >= 0.10, share         # 0.168
+
+
+def test_viewer_imports_without_pyvista_or_k3d():
+    code = ("import sys, dg3dlab.viz.viewer as v; v.pick_backend(); "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'pyvista', 'vtk', 'vtkmodules', 'k3d'}))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_k3d_view_draws_glyphs_as_points_and_lines(monkeypatch):
+    """The live backend: one k3d plot; glyph meshes become k3d points / lines big enough to see;
+    a pale ghost is darkened; ``webgl`` (the retired viewer's name) still means k3d."""
+    from dg3dlab.viz import viewer
+    from dg3dlab.viz.glyphs import links_mesh, points_mesh
+
+    monkeypatch.setattr(viewer, "_in_ipykernel", lambda: True)
+    monkeypatch.delenv("PYTEST_CURRENT_TEST", raising=False)
+    for flag in ("DG3DLAB_SMOKE", "DG3DLAB_STATIC"):
+        monkeypatch.delenv(flag, raising=False)
+    monkeypatch.setenv("JPY_SESSION_NAME", "/lab/notebook.ipynb")
+    monkeypatch.setenv("DG3DLAB_VIEWER", "webgl")
+    assert viewer.pick_backend() == "k3d"
+    monkeypatch.delenv("DG3DLAB_VIEWER")
+    assert viewer.pick_backend() == "k3d"
+    monkeypatch.setattr(viewer, "_in_ipykernel", lambda: False)      # build, display nothing
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.5, 0.5, (50, 3))
+    view = viewer.show([trimesh.creation.icosphere(2, radius=0.5), points_mesh(pts, 0.006),
+                        links_mesh(pts, pts + 0.05, 0.002)], backend="webgl", layout="overlay",
+                       colors=["lightgrey", "royalblue", "black"], opacity=[0.35, 1.0, 1.0],
+                       labels=["surface", "points", "links"])
+    assert isinstance(view, viewer.K3DView)
+    kinds = [type(o).__name__ for o in view.plot.objects]
+    assert sorted(kinds) == ["Lines", "Mesh", "Points", "Text2d", "Text2d", "Text2d"], kinds
+    mesh, points, lines = (next(o for o in view.plot.objects if type(o).__name__ == k)
+                           for k in ("Mesh", "Points", "Lines"))
+    assert np.allclose(points.positions, pts, atol=1e-6) and points.point_size >= 0.012
+    assert lines.indices_type == "segment" and lines.indices.shape == (50, 2)
+    grey = [(mesh.color >> s) & 255 for s in (16, 8, 0)]
+    assert max(grey) < 0.5 * 211 and mesh.opacity == pytest.approx(0.35)   # lightgrey is 211
+    assert len(view.plot.camera) == 9 and view.plot.camera_auto_fit is False
+    view.close()
+    assert view.plot is not None                      # close() keeps a live view alive
+    view.dispose()
+    assert view.plot is None
+
+
+@pytest.mark.parametrize("layout", ["row", "overlay"])
+def test_export_html_is_a_self_contained_k3d_snapshot(tmp_path, layout):
+    from dg3dlab.viz.viewer import export_html
+
+    box, ball = trimesh.creation.box((0.5, 0.4, 0.3)), trimesh.creation.icosphere(2, radius=0.25)
+    path = export_html([box, ball], tmp_path / "scene.html", labels=["box", "ball"],
+                       layout=layout, title="fine & coarse")
+    assert [p.name for p in tmp_path.iterdir()] == ["scene.html"]    # atomic: no temp file left
+    text = path.read_text(encoding="utf-8")
+    assert "<title>fine &amp; coarse</title>" in text
+    assert "http://" not in text and "https://" not in text          # notebook 01 asserts this
+    assert "unpkg" not in text and "cdnjs" not in text
+    assert not re.search(r"<script[^>]*\bsrc\s*=", text, re.I) and not re.search(r"<link\b", text, re.I)
+    assert "CreateK3DAndLoadBinarySnapshot" in text and "window.k3dCompressed" in text

@@ -1,42 +1,62 @@
 """3-D views of trimesh meshes in notebooks that work offline, plus self-contained HTML scenes.
 
-Backend decision (pyvista 0.49.3 / VTK 9.7.2, read from the installed source)
-------------------------------------------------------------------------------
+Backends
+--------
 ``static``
     pyvista's own ``pyvista.jupyter.notebook.show_static_image``: an off-screen render (EGL via
     :func:`dg3dlab.viz.headless.configure_headless`) shown as a PNG. Needs nothing else, works
     headless, survives nbconvert/nbmake. Chosen whenever there is no live frontend.
-``html``, ``trame``, ``client``, ``server``
-    Since pyvista 0.49 these are **not part of pyvista**: ``pyvista/jupyter/notebook.py`` says they
-    "are provided by the optional ``trame_pyvista`` package, which registers them via the
-    ``pyvista.jupyter_backends`` entry-point group"; without it ``handle_plotter`` warns and falls
-    back to ``static``. ``Plotter.export_html`` is deprecated and proxies to
-    ``plotter.trame.export_html`` (ImportError without trame-pyvista). In this project's venv the
-    entry-point group is empty and ``trame``, ``trame_pyvista``, ``trame_vtk`` are not importable
-    (``pyvista[jupyter]`` is not installed). ``trame``/``client`` also fetch VTK wasm at run time
-    (docs/design.md §6), so they are never picked. ``html`` (scene kept in widget state) is picked only
-    when trame-pyvista has registered it (:func:`pyvista_html_available`).
-``webgl``
-    Ours, and what a live notebook gets here: the scene of :func:`scene_html` — mesh data inlined
-    as JSON and a small vanilla WebGL 1 viewer (drag to rotate, shift/right-drag to pan, wheel to
-    zoom, double-click to reset) — shown in an ``<iframe srcdoc=...>``. No CDN, no network, no
-    Jupyter extension, no kernel round-trip; the scene lives in the output itself.
+``k3d``
+    What a live notebook gets: a k3d plot widget (:mod:`dg3dlab.viz.k3dscene`). k3d >= 3.2 is an
+    anywidget: its JavaScript travels in the wheel and reaches the browser inside the widget
+    state — no CDN, and no Jupyter extension besides anywidget's, which its wheel installs.
+    Drag to rotate (orbit about +y), right-drag to pan, wheel to zoom. ``layout="row"`` sets the
+    meshes side by side in one plot, so one camera turns them all (k3d has no linked panels; see
+    :func:`dg3dlab.viz.k3dscene.scene_plot`). ``DG3DLAB_VIEWER=webgl`` / ``backend="webgl"``, the
+    name of the hand-written WebGL viewer k3d replaced, are accepted as ``k3d``.
+``html``
+    pyvista's trame ``html`` backend, only when asked for (``DG3DLAB_VIEWER=html``) and only where
+    trame-pyvista registered it (:func:`pyvista_html_available`); trame's other backends fetch
+    VTK wasm at run time (docs/design.md §6) and are not offered.
 
 :func:`pick_backend` returns ``static`` when ``DG3DLAB_SMOKE=1`` or ``DG3DLAB_STATIC=1``, under
 pytest/nbmake, outside an IPython kernel, or in a kernel that no Jupyter server started (nbclient,
 nbconvert ``--execute``, papermill: no ``JPY_SESSION_NAME``) unless ``DG3DLAB_VIEWER``
-(``static``/``webgl``/``html``) says otherwise — set ``DG3DLAB_VIEWER=webgl`` where another frontend
-(e.g. VS Code) starts the kernel. In a kernel a Jupyter server started: ``html`` when available,
-else ``webgl``. The iframe needs trusted output (true for cells run since the notebook was
-opened); a reopened, untrusted notebook shows nothing there until re-run.
+(``static``/``k3d``/``html``) says otherwise — set ``DG3DLAB_VIEWER=k3d`` where another frontend
+(e.g. VS Code) starts the kernel. In a kernel a Jupyter server started: ``k3d`` (before k3d,
+``html`` won there when trame-pyvista was installed; now only ``DG3DLAB_VIEWER=html`` picks it).
 
-pyvista / VTK are imported lazily (inside :func:`show`), never at module import.
+Offline, measured with k3d 3.2.0 in headless Chromium 150 (SwiftShader WebGL), every request of
+the page and its workers logged over the DevTools protocol, name resolution switched off
+(tests/test_viewer_browser.py repeats it for the export)
+-----------------------------------------------------------------------------------------------
+* Exported page: ``Plot.get_snapshot()`` with ``snapshot_type="full"`` (k3d's default) inlines
+  k3d's ``standalone.js`` (zlib + base64; a page is ~1.2 MB), require.js and fflate;
+  ``"online"`` / ``"inline"`` load ``cdnjs.cloudflare.com`` and ``unpkg.com`` (a control page
+  did, and failed). A page of a mesh, 500 points, links and a legend requested its own
+  ``file://`` URL, one ``blob:`` worker and three ``data:`` fonts; no console error; it drew.
+* Live JupyterLab 4.7 (kernel started by the server, so ``pick_backend() == "k3d"``): a row and
+  an overlay view — 151 requests, all to ``localhost``/``blob:``/``data:``; no console error or
+  warning; both drew and turned under a mouse drag.
+* The only readable URLs in an exported page are two string literals of require.js (an
+  error-help link, the XHTML namespace name), written ``http:\\/\\/…`` — the same JavaScript
+  string — so a text search for ``http://`` finds none (notebook 01 asserts that). Inside the
+  compressed bundle k3d names ``unpkg.com/k3d@3.2.0`` as the last fallback for its path tracer's
+  BVH worker and denoiser weights; only ``renderer="cinematic"`` uses those (a cinematic page
+  made no request off ``file:`` in 12 s here); this module keeps the default ``"simple"``.
+* k3d's ``text2d`` is KaTeX unless ``is_html=True``; labels here are (escaped) HTML.
+
+Readable on white (:mod:`dg3dlab.viz.palette`): colours are darkened, hue kept, until a surface
+composited over white at its opacity has a luminance of at most 0.72, and opacity is at least
+0.25 — a ``"lightgrey"`` ghost at 0.35 becomes a grey veil. Glyph meshes of
+:mod:`dg3dlab.viz.glyphs` are drawn as real points and lines a few pixels across (static: 500
+query points cover 7 % of a 400 × 300 picture, against 0.8 % as octahedra).
+
+pyvista / VTK / k3d are imported lazily (inside the functions), never at module import.
 """
 
 from __future__ import annotations
 
-import html as _html
-import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Sequence
@@ -44,16 +64,17 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path
+from dg3dlab.viz.palette import PALETTE, readable, text_rgb, to_rgb
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
 
-__all__ = ["BACKENDS", "LAYOUTS", "pick_backend", "pyvista_html_available", "show", "scene_html",
-           "export_html"]
+__all__ = ["BACKENDS", "LAYOUTS", "K3DView", "pick_backend", "pyvista_html_available", "show",
+           "scene_html", "export_html", "widget_output"]
 
-BACKENDS = ("static", "webgl", "html")
+BACKENDS = ("static", "k3d", "html")
+ALIASES = {"webgl": "k3d"}
 LAYOUTS = ("row", "overlay")
-PALETTE = ("lightgrey", "tomato", "steelblue", "goldenrod", "seagreen", "orchid")
 # The three-quarter view of dg3dlab.viz.demo (front +z, up +y), as a pyvista camera position.
 THREE_QUARTER = [(1.25, 0.95, 1.65), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)]
 
@@ -87,20 +108,26 @@ def pyvista_html_available() -> bool:
     return any(ep.name.lower() == "html" for ep in eps)
 
 
+def _backend_name(name: str, what: str) -> str:
+    name = ALIASES.get(name.strip().lower(), name.strip().lower())
+    if name not in BACKENDS:
+        raise ValueError(f"{what}={name!r}: choose one of {', '.join(BACKENDS)}")
+    return name
+
+
 def pick_backend() -> str:
-    """``"static"`` when headless, else an interactive backend that works offline (module doc)."""
+    """``"static"`` when headless, else ``"k3d"``, the interactive view that works offline
+    (``DG3DLAB_VIEWER`` may choose; see the module doc)."""
     if _flag("DG3DLAB_SMOKE") or _flag("DG3DLAB_STATIC"):
         return "static"
     if os.environ.get("PYTEST_CURRENT_TEST") or not _in_ipykernel():
         return "static"      # pytest / nbmake, a script, a plain IPython terminal
-    forced = os.environ.get("DG3DLAB_VIEWER", "").strip().lower()
+    forced = os.environ.get("DG3DLAB_VIEWER", "").strip()
     if forced:
-        if forced not in BACKENDS:
-            raise ValueError(f"DG3DLAB_VIEWER={forced!r}: choose one of {', '.join(BACKENDS)}")
-        return forced
+        return _backend_name(forced, "DG3DLAB_VIEWER")
     if not os.environ.get("JPY_SESSION_NAME"):
         return "static"      # a kernel no Jupyter server started: nbclient / nbconvert / papermill
-    return "html" if pyvista_html_available() else "webgl"
+    return "k3d"
 
 
 # ------------------------------------------------------------------------------ arguments
@@ -140,77 +167,123 @@ def _arguments(meshes, colors, labels, layout, opacity):
     colors = _per_mesh(colors, n, lambda i: PALETTE[i % len(PALETTE)], "colours")
     labels = [str(s) for s in _per_mesh(labels, n, lambda i: f"mesh {i}", "labels")]
     default_opacity = (lambda i: 1.0) if layout == "row" else (lambda i: 1.0 if i == 0 else 0.5)
-    opacity = [float(o) for o in _per_mesh(opacity, n, default_opacity, "opacities")]
-    return meshes, colors, labels, opacity
+    opacity = _per_mesh(opacity, n, default_opacity, "opacities")
+    shown = [readable(to_rgb(c), a) for c, a in zip(colors, opacity)]
+    return meshes, [c for c, _ in shown], labels, [a for _, a in shown]
 
 
 # ------------------------------------------------------------------------------ pyvista
 
+def _add_to_plotter(plotter, mesh, color, label, alpha, show_edges, point_px, line_px):
+    import pyvista
+
+    from dg3dlab.viz.glyphs import glyph_kind, glyph_points, glyph_segments
+    from dg3dlab.viz.headless import to_pyvista
+
+    kind = glyph_kind(mesh)
+    if kind == "points":
+        centres, _ = glyph_points(mesh)
+        plotter.add_points(centres, color=color, opacity=alpha, point_size=point_px,
+                           render_points_as_spheres=True, label=label)
+    elif kind == "links":
+        a, b, _ = glyph_segments(mesh)
+        segments = pyvista.line_segments_from_points(np.stack([a, b], 1).reshape(-1, 3))
+        plotter.add_mesh(segments, color=color, opacity=alpha, line_width=line_px, label=label)
+    else:
+        plotter.add_mesh(to_pyvista(mesh), color=color, opacity=alpha, smooth_shading=False,
+                         show_edges=show_edges, label=label)
+
+
 def _build_plotter(meshes, colors, labels, opacity, layout, window_size, show_edges):
     import pyvista
 
-    from dg3dlab.viz.headless import to_pyvista
-
     n = len(meshes)
     shape = (1, n) if layout == "row" else (1, 1)
-    plotter = pyvista.Plotter(shape=shape, window_size=tuple(int(s) for s in window_size),
-                              border=False)
+    w, h = (int(s) for s in window_size)
+    point_px, line_px = max(5.0, h / 60), max(1.5, h / 250)
+    plotter = pyvista.Plotter(shape=shape, window_size=(w, h), border=False)
     for i, (mesh, color, label, alpha) in enumerate(zip(meshes, colors, labels, opacity)):
         if layout == "row":
             plotter.subplot(0, i)
             plotter.add_text(label, position="upper_edge", font_size=9, color="black")
         plotter.set_background("white")
-        plotter.add_mesh(to_pyvista(mesh), color=color, opacity=alpha, smooth_shading=False,
-                         show_edges=show_edges, label=label)
+        _add_to_plotter(plotter, mesh, color, label, alpha, show_edges, point_px, line_px)
     if layout == "row":
         plotter.subplot(0, 0)
         plotter.camera_position = THREE_QUARTER
         plotter.link_views()
     else:
         plotter.camera_position = THREE_QUARTER
-        plotter.add_legend(bcolor=(0.3, 0.3, 0.3), face="rectangle", size=(0.3, 0.1 * n), loc="upper left")
+        plotter.add_legend([[lab, text_rgb(c)] for lab, c in zip(labels, colors)], bcolor="white",
+                           border=True, face="rectangle", size=(0.3, 0.1 * n), loc="upper left")
     plotter.reset_camera()
     return plotter
+
+
+# ------------------------------------------------------------------------------ show
+
+class K3DView:
+    """What :func:`show` returns for the ``k3d`` backend: ``plot``, the displayed k3d plot."""
+
+    last_image = None     # no server-side picture (the pyvista Plotter's attribute, for callers)
+
+    def __init__(self, plot):
+        self.plot = plot
+
+    def close(self) -> None:
+        """Does nothing: the view stays live in its output (as pyvista's widget backends do
+        after ``Plotter.close()``). :meth:`dispose` removes it and frees its kernel memory."""
+
+    def dispose(self) -> None:
+        """Close the widgets (the displayed view goes blank; their mesh data leaves the kernel)."""
+        if self.plot is not None:
+            for obj in list(self.plot.objects):
+                obj.close()
+            self.plot.close()
+            self.plot = None
+
+    def __repr__(self) -> str:
+        return f"K3DView({len(self.plot.objects) if self.plot is not None else 'disposed'} objects)"
 
 
 def show(meshes: "Sequence[trimesh.Trimesh] | trimesh.Trimesh", colors=None, labels=None,
          backend: str | None = None, window_size: tuple[int, int] = (600, 400),
          layout: str = "row", opacity=None, show_edges: bool = False):
-    """Display one or several meshes and return the pyvista ``Plotter`` holding the scene.
+    """Display one or several meshes; returns the pyvista ``Plotter`` (``static``, ``html``) or a
+    :class:`K3DView` (``k3d``). Both have ``.close()``.
 
-    layout:  ``"row"`` — one panel per mesh, cameras linked; ``"overlay"`` — all in one panel
-             (later meshes half transparent by default) with a legend.
-    colors, labels, opacity: None, one value for all, or one per mesh (any pyvista / CSS colour).
-    backend: ``"static"`` (a PNG), ``"webgl"`` (our offline viewer) or ``"html"`` (pyvista's, needs
-             trame-pyvista); None → :func:`pick_backend`.
+    layout:  ``"row"`` — side by side: one panel per mesh with linked cameras (static), in one
+             plot under one camera (k3d); ``"overlay"`` — all in one panel (later meshes half
+             transparent by default). A legend names the meshes (row panels: a title each).
+    colors, labels, opacity: None, one value for all, or one per mesh (any matplotlib colour name,
+             hex, or RGB in 0–1 or 0–255), made readable on white (module doc).
+    backend: ``"static"`` (a PNG), ``"k3d"`` (interactive, offline; ``"webgl"`` is an alias) or
+             ``"html"`` (pyvista's, needs trame-pyvista); None → :func:`pick_backend`.
     window_size: the whole picture (width, height) in pixels.
+    Meshes made by :mod:`dg3dlab.viz.glyphs` are drawn as points and lines.
 
-    :func:`dg3dlab.viz.headless.configure_headless` runs first. As with pyvista in Jupyter, the
-    plotter is left open: its ``last_image`` is the static picture; call ``.close()`` when done.
-    Outside a notebook nothing is displayed; the static image is still rendered.
+    ``static``/``html``: :func:`dg3dlab.viz.headless.configure_headless` runs first and, as with
+    pyvista in Jupyter, the plotter is left open: its ``last_image`` is the picture; call
+    ``.close()`` when done. Outside a notebook nothing is displayed; the image is still rendered.
     """
     meshes, colors, labels, opacity = _arguments(meshes, colors, labels, layout, opacity)
-    backend = (backend or pick_backend()).lower()
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    backend = _backend_name(backend or pick_backend(), "backend")
     if backend == "html" and not pyvista_html_available():
         raise ImportError("pyvista's 'html' backend needs trame-pyvista (pip install 'pyvista[jupyter]'); "
-                          "use backend='webgl' for the offline viewer")
+                          "use backend='k3d' for the offline viewer")
+    if backend == "k3d":
+        from dg3dlab.viz.k3dscene import scene_plot
+
+        view = K3DView(scene_plot(meshes, colors, labels, opacity, layout, window_size))
+        if _in_ipykernel():
+            from IPython.display import display
+
+            display(view.plot)
+        return view
     from dg3dlab.viz.headless import configure_headless
 
     configure_headless()
     plotter = _build_plotter(meshes, colors, labels, opacity, layout, window_size, show_edges)
-    if backend == "webgl":
-        if _in_ipykernel():
-            from IPython.display import HTML, display
-
-            doc = scene_html(meshes, colors, labels, layout=layout, opacity=opacity)
-            w, h = (int(s) for s in window_size)
-            # Inside a <div>: IPython warns ("Consider using IPython.display.IFrame") on HTML that
-            # starts with <iframe>, and IFrame takes a URL, not an inline document.
-            display(HTML(f'<div><iframe srcdoc="{_html.escape(doc, quote=True)}" width="{w}" '
-                         f'height="{h}" style="border:1px solid #ddd"></iframe></div>'))
-        return plotter
     if plotter.notebook:
         plotter.show(jupyter_backend=backend, auto_close=False)
     else:
@@ -222,47 +295,38 @@ def show(meshes: "Sequence[trimesh.Trimesh] | trimesh.Trimesh", colors=None, lab
 
 # ------------------------------------------------------------------------------ HTML scene
 
-def _rgb(color) -> list[float]:
-    from matplotlib.colors import to_rgb
-
-    if isinstance(color, (tuple, list, np.ndarray)) and max(color[:3]) > 1:
-        color = [c / 255.0 for c in color[:3]]
-    return [round(float(c), 4) for c in to_rgb(color if isinstance(color, str) else tuple(color[:3]))]
-
-
-def _scene(meshes, colors, labels, opacity, layout, decimals) -> dict:
-    allv = np.concatenate([np.asarray(m.vertices, np.float64) for m in meshes])
-    lo, hi = allv.min(0), allv.max(0)
-    items = []
-    for m, c, lab, a in zip(meshes, colors, labels, opacity):
-        v = np.round(np.asarray(m.vertices, np.float64), decimals)
-        items.append({"label": lab, "color": _rgb(c), "opacity": a,
-                      "vertices": [float(x) for x in v.ravel()],
-                      "faces": [int(i) for i in np.asarray(m.faces, np.int64).ravel()]})
-    return {"layout": layout, "center": [float(x) for x in (lo + hi) / 2],
-            "radius": float(np.linalg.norm(hi - lo) / 2) or 1.0, "meshes": items}
-
-
 def scene_html(meshes, colors=None, labels=None, layout: str = "row", opacity=None,
-               title: str = "dg3dlab viewer", decimals: int = 5) -> str:
-    """A complete, self-contained HTML document showing ``meshes`` with a vanilla WebGL viewer.
+               title: str = "dg3dlab viewer", decimals: int = 5,
+               window_size: tuple[int, int] = (800, 500)) -> str:
+    """A complete, self-contained HTML document (a k3d snapshot) showing ``meshes``.
 
-    The mesh data sits in a ``<script type="application/json" id="dg3d-scene">`` block (vertex
-    coordinates rounded to ``decimals``); nothing is fetched when the page is opened.
+    ``layout="row"`` sets the meshes side by side along x in one scene, each labelled above;
+    ``"overlay"`` keeps them in place with a colour legend. Vertex coordinates are rounded to
+    ``decimals``; ``window_size`` is the aspect the camera is fitted to (the page fills the
+    window). Nothing is fetched when the page is opened (module doc).
     """
+    import trimesh
+
+    from dg3dlab.viz.k3dscene import scene_plot, snapshot_html
+
     meshes, colors, labels, opacity = _arguments(meshes, colors, labels, layout, opacity)
-    scene = _scene(meshes, colors, labels, opacity, layout, decimals)
-    data = json.dumps(scene, separators=(",", ":")).replace("</", "<\\/")
-    return (_TEMPLATE.replace("%%TITLE%%", _html.escape(title))
-            .replace("%%DATA%%", data).replace("%%SCRIPT%%", _VIEWER_JS))
+    meshes = [trimesh.Trimesh(np.round(np.asarray(m.vertices, np.float64), decimals), m.faces,
+                              process=False, metadata=dict(m.metadata)) for m in meshes]
+    plot = scene_plot(meshes, colors, labels, opacity, layout, window_size)
+    try:
+        return snapshot_html(plot, title)
+    finally:
+        for obj in list(plot.objects):
+            obj.close()
+        plot.close()
 
 
 def export_html(meshes, path, colors=None, labels=None, layout: str = "row", opacity=None,
                 title: str = "dg3dlab viewer", decimals: int = 5) -> Path:
     """Write :func:`scene_html` to ``path`` atomically; returns the path.
 
-    Our own viewer, not ``Plotter.export_html``: that one needs trame-pyvista (not installed) in
-    pyvista 0.49. The file references no remote URL; open it in any browser with WebGL.
+    A k3d snapshot (k3d's JavaScript and the scene inlined): open it in any browser with WebGL,
+    offline. Not ``Plotter.export_html``: that one needs trame-pyvista in pyvista 0.49.
     """
     doc = scene_html(meshes, colors, labels, layout=layout, opacity=opacity, title=title,
                      decimals=decimals)
@@ -270,182 +334,6 @@ def export_html(meshes, path, colors=None, labels=None, layout: str = "row", opa
     with atomic_path(path) as tmp:
         tmp.write_text(doc, encoding="utf-8")
     return path
-
-
-_TEMPLATE = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>%%TITLE%%</title>
-<style>
-html,body{margin:0;height:100%;background:#fff;font:13px sans-serif;overflow:hidden}
-canvas{display:block;width:100%;height:100%;cursor:grab;touch-action:none}
-.lbl{position:absolute;top:6px;transform:translateX(-50%);color:#222;white-space:nowrap}
-#help{position:absolute;bottom:4px;left:8px;color:#888;font-size:11px}
-#err{position:absolute;top:40%;width:100%;text-align:center;color:#a00}
-</style></head>
-<body><canvas id="view"></canvas><div id="labels"></div>
-<div id="help">drag: rotate &middot; shift/right-drag: pan &middot; wheel: zoom &middot; double-click: reset</div>
-<noscript><div id="err">This viewer needs JavaScript and WebGL.</div></noscript>
-<script type="application/json" id="dg3d-scene">%%DATA%%</script>
-<script>
-%%SCRIPT%%
-</script></body></html>
-"""
-
-# Vanilla WebGL 1: de-indexed triangles with flat face normals (no 16-bit index limit), a
-# two-sided headlight, one viewport per mesh ("row", cameras shared) or one for all ("overlay":
-# opaque meshes first, then the translucent ones without depth writes).
-_VIEWER_JS = r"""(function () {
-  "use strict";
-  var scene = JSON.parse(document.getElementById("dg3d-scene").textContent);
-  var canvas = document.getElementById("view");
-  function fail(msg) {
-    var d = document.createElement("div"); d.id = "err"; d.textContent = msg;
-    document.body.appendChild(d);
-  }
-  var gl = canvas.getContext("webgl", {antialias: true}) ||
-           canvas.getContext("experimental-webgl");
-  if (!gl) { fail("WebGL is not available in this browser."); return; }
-
-  var VS = "attribute vec3 p; attribute vec3 n; uniform mat4 mv; uniform mat4 pr;" +
-           "varying vec3 vn; void main() { vn = (mv * vec4(n, 0.0)).xyz;" +
-           " gl_Position = pr * mv * vec4(p, 1.0); }";
-  var FS = "precision mediump float; varying vec3 vn; uniform vec3 col; uniform float alpha;" +
-           "void main() { float l = abs(normalize(vn).z);" +
-           " gl_FragColor = vec4(col * (0.25 + 0.75 * l), alpha); }";
-  function compile(type, src) {
-    var s = gl.createShader(type); gl.shaderSource(s, src); gl.compileShader(s);
-    if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(s));
-    return s;
-  }
-  var prog = gl.createProgram();
-  gl.attachShader(prog, compile(gl.VERTEX_SHADER, VS));
-  gl.attachShader(prog, compile(gl.FRAGMENT_SHADER, FS));
-  gl.linkProgram(prog);
-  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) { fail(gl.getProgramInfoLog(prog)); return; }
-  gl.useProgram(prog);
-  var loc = {p: gl.getAttribLocation(prog, "p"), n: gl.getAttribLocation(prog, "n"),
-             mv: gl.getUniformLocation(prog, "mv"), pr: gl.getUniformLocation(prog, "pr"),
-             col: gl.getUniformLocation(prog, "col"), alpha: gl.getUniformLocation(prog, "alpha")};
-
-  var c = scene.center, R = scene.radius;
-  var objects = scene.meshes.map(function (m) {
-    var v = m.vertices, f = m.faces, nf = f.length / 3;
-    var pos = new Float32Array(nf * 9), nor = new Float32Array(nf * 9);
-    for (var t = 0; t < nf; t++) {
-      var a = 3 * f[3 * t], b = 3 * f[3 * t + 1], d = 3 * f[3 * t + 2];
-      var ux = v[b] - v[a], uy = v[b + 1] - v[a + 1], uz = v[b + 2] - v[a + 2];
-      var wx = v[d] - v[a], wy = v[d + 1] - v[a + 1], wz = v[d + 2] - v[a + 2];
-      var nx = uy * wz - uz * wy, ny = uz * wx - ux * wz, nz = ux * wy - uy * wx;
-      var len = Math.sqrt(nx * nx + ny * ny + nz * nz) || 1;
-      var idx = [a, b, d];
-      for (var k = 0; k < 3; k++) {
-        var o = 9 * t + 3 * k;
-        pos[o] = v[idx[k]] - c[0]; pos[o + 1] = v[idx[k] + 1] - c[1]; pos[o + 2] = v[idx[k] + 2] - c[2];
-        nor[o] = nx / len; nor[o + 1] = ny / len; nor[o + 2] = nz / len;
-      }
-    }
-    function buffer(data) {
-      var b = gl.createBuffer(); gl.bindBuffer(gl.ARRAY_BUFFER, b);
-      gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW); return b;
-    }
-    return {pos: buffer(pos), nor: buffer(nor), count: nf * 3, color: m.color,
-            alpha: m.opacity, label: m.label};
-  });
-
-  var row = scene.layout === "row", panels = row ? objects.length : 1;
-  var labels = document.getElementById("labels");
-  (row ? objects : []).forEach(function (o, i) {
-    var d = document.createElement("div"); d.className = "lbl"; d.textContent = o.label;
-    d.style.left = (100 * (i + 0.5) / panels) + "%"; labels.appendChild(d);
-  });
-  if (!row) {
-    var legend = document.createElement("div"); legend.className = "lbl"; legend.style.left = "50%";
-    objects.forEach(function (o) {
-      var s = document.createElement("span"); s.textContent = "\u25A0 " + o.label + "  ";
-      s.style.color = "rgb(" + o.color.map(function (x) { return Math.round(255 * x); }) + ")";
-      legend.appendChild(s);
-    });
-    labels.appendChild(legend);
-  }
-
-  // column-major 4x4 matrices
-  function mul(a, b) {
-    var r = new Float32Array(16);
-    for (var i = 0; i < 4; i++) for (var j = 0; j < 4; j++) {
-      var s = 0; for (var k = 0; k < 4; k++) s += a[k * 4 + j] * b[i * 4 + k]; r[i * 4 + j] = s;
-    }
-    return r;
-  }
-  function rotX(t) { var C = Math.cos(t), S = Math.sin(t);
-    return new Float32Array([1, 0, 0, 0, 0, C, S, 0, 0, -S, C, 0, 0, 0, 0, 1]); }
-  function rotY(t) { var C = Math.cos(t), S = Math.sin(t);
-    return new Float32Array([C, 0, -S, 0, 0, 1, 0, 0, S, 0, C, 0, 0, 0, 0, 1]); }
-  function trans(x, y, z) { return new Float32Array([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, x, y, z, 1]); }
-  function persp(fovy, aspect, near, far) {
-    var f = 1 / Math.tan(fovy / 2), nf = 1 / (near - far);
-    return new Float32Array([f / aspect, 0, 0, 0, 0, f, 0, 0, 0, 0, (far + near) * nf, -1,
-                             0, 0, 2 * far * near * nf, 0]);
-  }
-
-  var HOME = {yaw: -0.6, pitch: 0.45, zoom: 1, px: 0, py: 0}, FOV = 0.61;
-  var cam = Object.assign({dist: 3 * R}, HOME), pending = false;
-  function draw() {
-    pending = false;
-    var dpr = window.devicePixelRatio || 1;
-    var W = Math.max(1, Math.round(canvas.clientWidth * dpr)), H = Math.max(1, Math.round(canvas.clientHeight * dpr));
-    if (canvas.width !== W || canvas.height !== H) { canvas.width = W; canvas.height = H; }
-    gl.enable(gl.DEPTH_TEST); gl.enable(gl.SCISSOR_TEST);
-    gl.blendFunc(gl.SRC_ALPHA, gl.ONE_MINUS_SRC_ALPHA);
-    gl.clearColor(1, 1, 1, 1);
-    var pw = Math.floor(W / panels), aspect = pw / H;
-    // distance at which the bounding sphere fits the narrower side of a panel, times the zoom
-    var half = Math.atan(Math.tan(FOV / 2) * Math.min(1, aspect));
-    cam.dist = cam.zoom * 1.05 * R / Math.sin(half);
-    var mv = mul(trans(cam.px, cam.py, -cam.dist), mul(rotX(cam.pitch), rotY(cam.yaw)));
-    gl.uniformMatrix4fv(loc.mv, false, mv);
-    gl.uniformMatrix4fv(loc.pr, false, persp(FOV, aspect, 0.01 * R, 100 * R));
-    for (var i = 0; i < panels; i++) {
-      gl.viewport(i * pw, 0, pw, H); gl.scissor(i * pw, 0, pw, H);
-      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
-      var list = row ? [objects[i]] : objects.filter(function (o) { return o.alpha >= 1; })
-                                        .concat(objects.filter(function (o) { return o.alpha < 1; }));
-      list.forEach(function (o) {
-        var clear = o.alpha < 1;
-        if (clear) { gl.enable(gl.BLEND); gl.depthMask(false); } else { gl.disable(gl.BLEND); gl.depthMask(true); }
-        gl.uniform3fv(loc.col, o.color); gl.uniform1f(loc.alpha, o.alpha);
-        gl.bindBuffer(gl.ARRAY_BUFFER, o.pos); gl.enableVertexAttribArray(loc.p);
-        gl.vertexAttribPointer(loc.p, 3, gl.FLOAT, false, 0, 0);
-        gl.bindBuffer(gl.ARRAY_BUFFER, o.nor); gl.enableVertexAttribArray(loc.n);
-        gl.vertexAttribPointer(loc.n, 3, gl.FLOAT, false, 0, 0);
-        gl.drawArrays(gl.TRIANGLES, 0, o.count);
-      });
-      gl.depthMask(true);
-    }
-  }
-  function redraw() { if (!pending) { pending = true; window.requestAnimationFrame(draw); } }
-
-  var drag = null;
-  canvas.addEventListener("pointerdown", function (e) {
-    drag = {x: e.clientX, y: e.clientY, pan: e.shiftKey || e.button !== 0};
-    if (canvas.setPointerCapture) canvas.setPointerCapture(e.pointerId);
-  });
-  canvas.addEventListener("pointermove", function (e) {
-    if (!drag) return;
-    var dx = e.clientX - drag.x, dy = e.clientY - drag.y; drag.x = e.clientX; drag.y = e.clientY;
-    if (drag.pan) { var s = 2 * cam.dist * Math.tan(FOV / 2) / (canvas.clientHeight || 1); cam.px += dx * s; cam.py -= dy * s; }
-    else { cam.yaw += 0.01 * dx; cam.pitch = Math.max(-1.55, Math.min(1.55, cam.pitch + 0.01 * dy)); }
-    redraw();
-  });
-  function stop() { drag = null; }
-  canvas.addEventListener("pointerup", stop);
-  canvas.addEventListener("pointercancel", stop);
-  canvas.addEventListener("contextmenu", function (e) { e.preventDefault(); });
-  canvas.addEventListener("wheel", function (e) {
-    e.preventDefault(); cam.zoom *= Math.exp(0.001 * e.deltaY); redraw();
-  }, {passive: false});
-  canvas.addEventListener("dblclick", function () { cam = Object.assign({dist: cam.dist}, HOME); redraw(); });
-  window.addEventListener("resize", redraw);
-  redraw();
-})();"""
 
 
 # ------------------------------------------------------------------------------ widget output
