@@ -328,7 +328,7 @@ def test_a_protocol_suite_on_a_test_folder_reports_intervals_and_both_inferences
 
     vae, _ = smoke_vae
     cfg = replace(CFG, protocol="paper", paper_inference=True, eval_shapes=3)
-    summary = run_ablation(tmp_path, vae, smoke_pairs, cfg, [0], ["coarse", "full", "diffusion"],
+    summary = run_ablation(tmp_path, vae, smoke_pairs, cfg, [0, 1], ["coarse", "full", "diffusion"],
                            progress=False, eval_data=smoke_pairs, eval_split=None)
     n = len(PairDataset(smoke_pairs))
     assert summary["protocol"] == "paper"
@@ -338,6 +338,9 @@ def test_a_protocol_suite_on_a_test_folder_reports_intervals_and_both_inferences
         d = rows[name]["vs_full"]["chamfer_l1"]
         assert d["low"] <= d["estimate"] <= d["high"] and d["n_shapes"] == min(3, n)
     assert rows["full"]["vs_full"] is None
+    # KID's interval for every row, the seed-free coarse included (seed 1 reuses seed 0's renders)
+    assert all("kid" in rows[name]["vs_full"] for name in ("coarse", "diffusion"))
+    assert rows["coarse"]["vs_full"]["kid"]["n_shapes"] == min(3, n)
     paper = rows["full"]["paper_inference"]
     assert paper["settings"] == {"noise_level": 100, "guidance": 4.0}
     assert set(paper["vs_ours"]) >= {"chamfer_l1", "fscore"}

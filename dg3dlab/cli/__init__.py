@@ -228,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: the held-out split of --data")
     s.add_argument("--eval-shapes", type=arg.positive_int, default=None,
                    help="how many evaluation shapes (default: the preset's)")
+    s.add_argument("--steps", type=arg.positive_int, default=None,
+                   help="flow-training steps of every trained row (default: the preset's, 250 in "
+                        "classroom); a convergence point every 50 steps")
     s.add_argument("--noise-level", type=arg.noise_level, default=None,
                    help="inference noise level of every row (default: the preset's, 0)")
     s.add_argument("--guidance", type=arg.positive_float, default=None,

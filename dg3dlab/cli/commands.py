@@ -248,7 +248,7 @@ def cmd_eval_flow(args) -> int:
 def ablation_config(args):
     """The preset's :class:`AblationConfig` with the options given on the command line."""
     cfg = ABLATION_PRESETS[args.preset]
-    changes = {"protocol": args.protocol, "eval_shapes": args.eval_shapes,
+    changes = {"protocol": args.protocol, "eval_shapes": args.eval_shapes, "steps": args.steps,
                "noise_level": args.noise_level, "guidance": args.guidance,
                "paper_inference": args.paper_inference or None}
     return replace(cfg, **{k: v for k, v in changes.items() if v is not None})

@@ -332,9 +332,10 @@ def _save(fig, path: Path) -> None:
         fig.savefig(tmp, dpi=110, format="png")
 
 
-def _stored_features(out: Path, rows: list[str], seeds: list[int]) -> dict | None:
+def _stored_features(out: Path, rows: list[str], seeds: list[int], results: dict | None = None) -> dict | None:
     """The render features the rows stored ({(row, seed): (V, N, D), "fine": (V, N, D)}), or None
-    when the fine shapes' are missing (a result made before features were kept)."""
+    when the fine shapes' are missing (a result made before features were kept). A seed-free row's
+    other seeds (``reused_from_seed`` in its result) share the features of the seed it came from."""
     def load(path):
         if not path.exists():
             return None
@@ -347,7 +348,8 @@ def _stored_features(out: Path, rows: list[str], seeds: list[int]) -> dict | Non
     found = {"fine": fine}
     for row in rows:
         for seed in seeds:
-            f = load(Path(out) / "runs" / f"{row}-s{seed}" / "features.npz")
+            source = ((results or {}).get((row, seed)) or {}).get("reused_from_seed", seed)
+            f = load(Path(out) / "runs" / f"{row}-s{source}" / "features.npz")
             if f is not None and f.shape[:2] == fine.shape[:2]:
                 found[(row, seed)] = f
     return found
@@ -358,7 +360,7 @@ def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cf
     """Write ablation.{json,csv,md}, bars.png and curves.png into ``out``; returns the summary
     (:func:`summarise_ablation`)."""
     summary = summarise_ablation(results, rows, seeds, cfg, identity, preset,
-                                 _stored_features(out, rows, seeds))
+                                 _stored_features(out, rows, seeds, results))
     atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
     atomic_write_text(out / "ablation.csv", csv_table(summary))
     atomic_write_text(out / "ablation.md", markdown_table(summary))
