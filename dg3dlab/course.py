@@ -395,3 +395,20 @@ def check_07_broken_file(answer, path=None):
         except Dg3dError as exc:
             _need(str(exc) in lines[0], f"load_mesh says {str(exc)[:80]!r} for this file; the line printed differs")
     return f"exit code {code} and one line: {lines[0][:90]}"
+
+
+def print_checks(checks: Mapping, inputs: Mapping) -> list[CheckResult]:
+    """Run worked solutions against their checks and print one line each with the seconds spent:
+    ``checks`` {check name in this module: (solve(inputs) → answer, the input names the check
+    takes)}; returns the results."""
+    import time
+
+    results = []
+    for name, (solve, keys) in checks.items():
+        t0 = time.perf_counter()
+        answer = solve(inputs)
+        t1 = time.perf_counter()
+        result = globals()[name](answer, **{k: inputs[k] for k in keys})
+        print(f"{result}  (solution {t1 - t0:.1f} s, check {time.perf_counter() - t1:.1f} s)")
+        results.append(result)
+    return results

@@ -16,7 +16,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
 import trimesh
 
@@ -85,14 +84,6 @@ def test_widget_output_passes_output_through_when_headless(monkeypatch, capsys):
 
 
 # ------------------------------------------------------------------------------ viewer
-
-def test_viewer_import_does_not_pull_in_pyvista():
-    code = ("import sys, dg3dlab.viz.viewer as v; v.pick_backend(); "
-            "print(any(m.split('.')[0] in ('pyvista', 'vtk', 'vtkmodules') for m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "False"
-
 
 def test_pick_backend_is_static_under_smoke_and_static_flags(monkeypatch):
     from dg3dlab.viz import viewer

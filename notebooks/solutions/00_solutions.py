@@ -9,8 +9,6 @@ prints every check's result with the smoke models (without it: the shipped class
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 from PIL import Image
@@ -59,10 +57,4 @@ CHECKS = {   # check in dg3dlab.course → (solution, the inputs it is checked a
 }
 
 if __name__ == "__main__":
-    inputs = setup()
-    for name, (solve, keys) in CHECKS.items():
-        t0 = time.perf_counter()
-        answer = solve(inputs)
-        t1 = time.perf_counter()
-        result = getattr(course, name)(answer, **{k: inputs[k] for k in keys})
-        print(f"{result}  (solution {t1 - t0:.1f} s, check {time.perf_counter() - t1:.1f} s)")
+    course.print_checks(CHECKS, setup())

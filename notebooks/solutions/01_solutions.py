@@ -9,7 +9,6 @@ expects. ``CHECKS`` maps every check to its solution and the inputs it is checke
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 from dg3dlab import course
@@ -67,10 +66,4 @@ CHECKS = {   # check in dg3dlab.course → (solution, the inputs it is checked a
 }
 
 if __name__ == "__main__":
-    inputs = setup()
-    for name, (solve, keys) in CHECKS.items():
-        t0 = time.perf_counter()
-        answer = solve(inputs)
-        t1 = time.perf_counter()
-        result = getattr(course, name)(answer, **{k: inputs[k] for k in keys})
-        print(f"{result}  (solution {t1 - t0:.1f} s, check {time.perf_counter() - t1:.1f} s)")
+    course.print_checks(CHECKS, setup())

@@ -9,8 +9,6 @@ check's result with the smoke VAE (without it: the shipped classroom VAE).
 
 from __future__ import annotations
 
-import time
-
 from dg3dlab import course
 from dg3dlab.data.samples import list_samples
 from dg3dlab.geometry.grid import DEFAULT_NARROW_BAND
@@ -47,10 +45,4 @@ CHECKS = {   # check in dg3dlab.course → (solution, the inputs it is checked a
 }
 
 if __name__ == "__main__":
-    inputs = setup()
-    for name, (solve, keys) in CHECKS.items():
-        t0 = time.perf_counter()
-        answer = solve(inputs)
-        t1 = time.perf_counter()
-        result = getattr(course, name)(answer, **{k: inputs[k] for k in keys})
-        print(f"{result}  (solution {t1 - t0:.1f} s, check {time.perf_counter() - t1:.1f} s)")
+    course.print_checks(CHECKS, setup())
