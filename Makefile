@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.dg3dlab-installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup demo test lab clean samples
+.PHONY: setup demo test lab clean samples book
 
 setup: $(STAMP)
 
@@ -20,6 +20,11 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q --durations=15
+
+# every notebook executed into an offline HTML site in out/book/ (docs/notebooks.md);
+# `make book SMOKE=1` runs them in smoke mode (DG3DLAB_SMOKE=1), as CI does
+book: setup
+	$(PY) scripts/build_book.py $(if $(filter 1,$(SMOKE)),--smoke) --out out/book
 
 lab: setup
 	$(VENV)/bin/jupyter lab notebooks/

@@ -31,4 +31,6 @@ dependencies:
       - hypothesis>=6.100
       - jupyterlab>=4.0
       - pyyaml>=6.0
+      - nbconvert>=7.16
+      - latex2mathml>=3.77
       - -e .

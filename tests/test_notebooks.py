@@ -1,9 +1,9 @@
-"""The teaching notebooks run headless, are committed without outputs, and the 3-D viewer works offline.
+"""The teaching notebooks are committed without outputs, plot into headless-safe widgets, and the
+3-D viewer picks its backend as documented.
 
-Every ``notebooks/*.ipynb`` is executed with ``DG3DLAB_SMOKE=1`` by nbmake in a child pytest (one
-test per notebook; ``--nbmake-timeout`` bounds each cell). nbmake never writes outputs back, so the
-committed file stays stripped. Notebooks are found with a glob rather than ``git ls-files`` so the
-tests also run from an sdist or a Binder copy without git; the glob is a superset of what git holds.
+Every ``notebooks/*.ipynb`` is *executed* (smoke mode, once) by tests/test_book.py, which builds the
+offline gallery from the executed notebooks and checks each page. Notebooks are found with a glob
+rather than ``git ls-files`` so the tests also run from an sdist or a Binder copy without git.
 """
 
 from __future__ import annotations
@@ -28,24 +28,6 @@ NB_IDS = [p.relative_to(REPO / "notebooks").as_posix() for p in NOTEBOOKS]
 
 def test_there_are_notebooks():
     assert NOTEBOOKS, "no notebooks/*.ipynb found"
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(not egl_available() and os.environ.get("DG3DLAB_REQUIRE_EGL") != "1",
-                    reason="libEGL cannot be loaded: no headless OpenGL for VTK here")
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
-def test_notebook_runs_headless_in_smoke_mode(notebook):
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "JPY_SESSION_NAME")}
-    env["DG3DLAB_SMOKE"] = "1"
-    cmd = [sys.executable, "-m", "pytest", "--nbmake", "--nbmake-timeout=120", "-q",
-           "-p", "no:cacheprovider", str(notebook.relative_to(REPO))]
-    for _attempt in range(2):
-        out = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
-        # A kernel client now and then never hears a finished cell's reply (a jupyter_client race:
-        # kernel idle, client waiting) and the cell "times out": that alone earns one more run.
-        if out.returncode == 0 or not re.search(r"(?i)timeout|timed out", out.stdout + out.stderr):
-            break
-    assert out.returncode == 0, f"{' '.join(cmd)} failed (rc={out.returncode}):\n{out.stdout[-6000:]}\n{out.stderr[-3000:]}"
 
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
