@@ -33,8 +33,8 @@ from dg3dlab.refiner.sampling import sample_latents
 from dg3dlab.refiner.toy import ToyConfig, sample_pairs, train_toy
 from dg3dlab.vae.autoencoding import decode_mesh
 
-COMMITTED_ABLATION = Path(__file__).resolve().parent.parent / "results" / "ablation-classroom" / "ablation.json"
-"""The committed classroom ablation summary (notebook 06), the default of the 06 checks."""
+COMMITTED_ABLATION = Path(__file__).resolve().parent.parent / "results" / "ablation-paper" / "ablation.json"
+"""The committed paper-protocol ablation summary (notebook 06), the default of the 06 checks."""
 
 
 @dataclass(frozen=True)
@@ -333,7 +333,7 @@ def _per_seed(summary, metric: str, rows) -> tuple[np.ndarray, np.ndarray]:
 @_check("06.1 is a difference real?")
 def check_06_ttest(answer, summary=None, metric: str = "fd", rows=("full", "no-tm")):
     """Checks ``answer`` = the p-value of a two-sample t-test between the per-seed ``metric`` values
-    of two ablation rows (default: FD of ``full`` and ``no-tm`` in the committed classroom
+    of two ablation rows (default: FD of ``full`` and ``no-tm`` in the committed paper-protocol
     ``ablation.json``): recomputed with ``scipy.stats.ttest_ind``; Student's or Welch's p within
     0.001 + 2 %."""
     got = _number(answer, "a p-value, a number in [0, 1]", 0, 1)

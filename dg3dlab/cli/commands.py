@@ -301,7 +301,8 @@ def cmd_table2(args) -> int:
     folders = dict(args.sources)
     if len(folders) != len(args.sources):
         raise UsageError("table2: each --from needs its own label")
-    print(write_table2(folders, Path(args.out)))
+    print(write_table2(folders, Path(args.out),
+                       provenance=f"Made by `{recorded_command(args)}` at commit {git_commit()}."))
     print(f"{args.out}: table2.md, table2.json, table2.png")
     return 0
 

@@ -158,15 +158,16 @@ def plot(summaries: dict[str, dict], path: Path, key: str = "chamfer_l1") -> Non
         fig.savefig(tmp, dpi=110, format="png")
 
 
-def write_table2(folders: dict[str, str | Path], out: Path) -> str:
+def write_table2(folders: dict[str, str | Path], out: Path, provenance: str = "") -> str:
     """table2.md / table2.json / table2.png in ``out`` from the ablation folders {label: folder};
-    returns the markdown."""
+    ``provenance`` (the command and commit that made it) ends the markdown. Returns the markdown."""
     summaries = {label: load_summary(f) for label, f in folders.items()}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    text = markdown(summaries)
+    text = markdown(summaries) + (f"\n{provenance}\n" if provenance else "")
     atomic_write_text(out / "table2.md", text)
     atomic_write_text(out / "table2.json", json.dumps(
-        {"sources": {k: str(v) for k, v in folders.items()}, "rows": compare(summaries)}, indent=1))
+        {"sources": {k: str(v) for k, v in folders.items()}, "provenance": provenance,
+         "rows": compare(summaries)}, indent=1))
     plot(summaries, out / "table2.png")
     return text

@@ -19,7 +19,7 @@ from dg3dlab import course
 REPO = Path(__file__).resolve().parents[2]
 
 
-def setup(summary: str | Path = REPO / "results" / "ablation-classroom" / "ablation.json",
+def setup(summary: str | Path = REPO / "results" / "ablation-paper" / "ablation.json",
           metric: str = "fd", rows: tuple[str, str] = ("full", "no-tm")) -> dict:
     """Notebook 06's inputs: the committed summary ``ablation.json``, the metric, the two rows."""
     return {"summary": Path(summary), "metric": metric, "rows": rows}
