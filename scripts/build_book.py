@@ -140,7 +140,7 @@ def _cell_label(nb, index: int) -> str:
 def execute(path: Path, cell_timeout: int = 300, attempts: int = 3):
     """Run ``path`` top to bottom in ``notebooks/``; returns (executed notebook, seconds, attempt).
 
-    As scripts/time_notebooks.py does: a cell past ``cell_timeout`` is taken for the known
+    A cell past ``cell_timeout`` is taken for the known
     lost-reply race of jupyter_client / nbclient and the notebook runs again, ``attempts`` times
     at most. Any failure raises :class:`BookError` with one line naming the notebook and the cell.
     """

@@ -16,14 +16,14 @@ import time
 from pathlib import Path
 
 import nbformat
-from nbclient import NotebookClient
-from nbclient.exceptions import CellTimeoutError
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "scripts"))
 
 from dg3dlab.core.atomic import atomic_write_text  # noqa: E402
 from dg3dlab.core.provenance import git_commit, machine  # noqa: E402
+from build_book import BookError, execute  # noqa: E402  (the one notebook runner, with its retries)
 
 
 def main() -> int:
@@ -45,22 +45,13 @@ def main() -> int:
     out = Path(args.out)
     record = json.loads(out.read_text()) if out.exists() else {}
     for path in notebooks:
-        # A kernel client now and then never hears a finished cell's reply (a known race in
-        # jupyter_client / nbclient, kernel idle, client waiting): a cell that takes longer than
-        # the whole notebook's 5-minute budget is taken as that, and the notebook run again.
-        for attempt in range(1, args.attempts + 1):
-            nb = nbformat.read(path, as_version=4)
-            t0 = time.perf_counter()
-            try:
-                NotebookClient(nb, timeout=args.cell_timeout, kernel_name="python3",
-                               resources={"metadata": {"path": str(path.parent)}}).execute()
-                break
-            except CellTimeoutError:
-                print(f"{path.stem}: a cell ran past {args.cell_timeout} s (attempt {attempt})", flush=True)
-        else:
-            print(f"{path.stem}: gave up after {args.attempts} attempts", flush=True)
+        # build_book.execute reruns a notebook whose cell times out (a known jupyter_client /
+        # nbclient race: kernel idle, client waiting) and names a failing cell in one line.
+        try:
+            nb, seconds, attempt = execute(path, args.cell_timeout, args.attempts)
+        except BookError as err:
+            print(f"time_notebooks: {err}", file=sys.stderr, flush=True)
             return 1
-        seconds = time.perf_counter() - t0
         record.setdefault(mode, {})[path.stem] = {"seconds": round(seconds, 1), "attempt": attempt,
                                                   "commit": git_commit(),
                                                   "machine": machine(),
