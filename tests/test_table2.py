@@ -7,7 +7,7 @@ import json
 import pytest
 
 from dg3dlab.cli import main
-from dg3dlab.experiments.table2 import agreement, compare, direction, paper_direction, write_table2
+from dg3dlab.experiments.table2 import agreement, compare, direction, figure, paper_direction, write_table2
 
 
 def _iv(estimate, low, high):
@@ -59,6 +59,27 @@ def test_compare_and_agreement_over_two_protocols(tmp_path):
     assert "| `cross-attn` | 23.92 | worse | +0.0030 [+0.0020, +0.0040]" in text
     assert "cross-attn/full = 3.00" in text and "no-tm/full > 5.00" in text
     assert (tmp_path / "t2" / "table2.png").stat().st_size > 10_000
+
+
+def test_figure_draws_any_metric_one_marker_per_protocol_and_row():
+    worse, tie, better = _iv(0.003, 0.002, 0.004), _iv(0.0, -0.001, 0.001), _iv(-0.2, -0.3, -0.1)
+    paper = _summary("paper", {"coarse": (worse, worse), "cross-attn": (tie, tie)})
+    local = _summary("local", {"coarse": (worse, worse), "cross-attn": (worse, tie)})
+    for s in (paper, local):   # an F@0.01 interval too: a metric table2.md does not compare
+        for r in s["rows"][1:]:
+            r["vs_full"]["fscore"] = better
+    fig = figure({"paper": paper, "local": local}, "fscore")
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["coarse  (paper: worse)", "cross-attn  (paper: worse)"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["paper", "local"]
+    assert "F@0.01" in ax.get_xlabel() and "> 0 is better" in ax.get_xlabel()
+    markers = [c.lines[0].get_xdata() for c in ax.containers]
+    assert [list(x) for x in markers] == [[-0.2, -0.2], [-0.2, -0.2]]
+    assert ax.get_xscale() == "symlog"
+    cd = figure({"paper": paper}, "chamfer_l1").axes[0]
+    assert "> 0 is worse" in cd.get_xlabel()
+    # linear within the median half-width of the intervals shown (0.001 for both rows)
+    assert cd.xaxis.get_transform().linthresh == pytest.approx(0.001)
 
 
 @pytest.mark.parametrize("argv, message", [

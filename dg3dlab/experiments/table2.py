@@ -15,11 +15,12 @@ from pathlib import Path
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.core.errors import UsageError
 from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW
+from dg3dlab.metrics import LABELS
 
 # The metrics whose direction is compared with the paper's FID: the geometry one we trust most
 # and the image one closest to FID (KID over the same 20 views, unbiased at small N).
 COMPARED = ("chamfer_l1", "kid")
-SHORT = {"chamfer_l1": "CD-L1", "kid": "KID", "fscore": "F@0.01"}
+SHORT = {**LABELS, "kid": "KID", "fd": "FD"}
 
 
 def direction(interval: dict | None, key: str) -> str:
@@ -47,9 +48,9 @@ def load_summary(folder) -> dict:
     return json.loads(path.read_text())
 
 
-def compare(summaries: dict[str, dict]) -> list[dict]:
+def compare(summaries: dict[str, dict], keys: tuple[str, ...] = COMPARED) -> list[dict]:
     """One dict per row (the union of every summary's rows, first summary's order): the paper's
-    FID and direction, and per protocol name the Δ intervals and directions of :data:`COMPARED`."""
+    FID and direction, and per protocol name the Δ intervals and directions of ``keys``."""
     order = []
     for s in summaries.values():
         order += [r["name"] for r in s["rows"] if r["name"] not in order]
@@ -67,7 +68,7 @@ def compare(summaries: dict[str, dict]) -> list[dict]:
             entry["protocols"][label] = {
                 "seeds": len(row["seeds"]),
                 **{key: {"interval": vs.get(key), "direction": direction(vs.get(key), key)}
-                   for key in COMPARED}}
+                   for key in keys}}
         table.append(entry)
     return table
 
@@ -126,16 +127,22 @@ def markdown(summaries: dict[str, dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(summaries: dict[str, dict], path: Path, key: str = "chamfer_l1") -> None:
-    """table2.png: each row's Δ ``key`` vs full with its 95 % interval, one marker per protocol,
-    the paper's direction written beside the row; written atomically."""
+def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
+    """A matplotlib Figure: each row's Δ ``key`` vs full (row − full, seeds averaged) with its 95 %
+    interval over shapes, one marker per protocol, the paper's direction beside the row's name.
+
+    ``key``: any metric of ``vs_full`` (chamfer_l1, chamfer_l2, fscore, fscore_02, iou,
+    normal_consistency, kid). The x axis is symmetric-log, linear within the median interval
+    half-width: differences the intervals cannot tell from 0 stay near 0, large ones stay on the page.
+    """
     from matplotlib.figure import Figure
 
-    table = compare(summaries)
+    table = compare(summaries, keys=(key,))
     labels = list(summaries)
     fig = Figure(figsize=(7.5, 0.45 * len(table) + 1.6))
     ax = fig.subplots()
     colours = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a"]
+    half_widths = []
     for j, label in enumerate(labels):
         shown = [(i, e["protocols"][label][key]["interval"]) for i, e in enumerate(table)
                  if e["protocols"].get(label) and e["protocols"][label][key]["interval"]]
@@ -144,18 +151,28 @@ def plot(summaries: dict[str, dict], path: Path, key: str = "chamfer_l1") -> Non
         ys = [i + (j - (len(labels) - 1) / 2) * 0.25 for i, _ in shown]
         est = [iv["estimate"] for _, iv in shown]
         err = [[iv["estimate"] - iv["low"] for _, iv in shown], [iv["high"] - iv["estimate"] for _, iv in shown]]
+        half_widths += [(iv["high"] - iv["low"]) / 2 for _, iv in shown]
         ax.errorbar(est, ys, xerr=err, fmt="o", color=colours[j % len(colours)], capsize=3, label=label)
     ax.axvline(0, color="black", lw=0.8)
     ax.set_yticks(range(len(table)),
                   [f"{e['row']}  (paper: {e['paper'] or '–'})" for e in table], fontsize=8)
     ax.invert_yaxis()
-    ax.set_xscale("symlog", linthresh=1e-3 if key == "chamfer_l1" else 1e-4)
-    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; > 0 is worse)  ·  95 % interval over shapes")
+    positive = sorted(w for w in half_widths if w > 0)
+    if positive:
+        ax.set_xscale("symlog", linthresh=positive[len(positive) // 2])
+    sense = "> 0 is worse" if key in LOWER_IS_BETTER else "> 0 is better"
+    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over shapes")
     ax.set_title("Table 2: each row against full, under each decoder protocol", fontsize=10)
-    ax.legend(fontsize=8, loc="lower left")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="lower left")
     fig.tight_layout()
+    return fig
+
+
+def plot(summaries: dict[str, dict], path: Path, key: str = "chamfer_l1") -> None:
+    """table2.png: :func:`figure` for ``key``, written atomically."""
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        figure(summaries, key).savefig(tmp, dpi=110, format="png")
 
 
 def write_table2(folders: dict[str, str | Path], out: Path, provenance: str = "") -> str:
