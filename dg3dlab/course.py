@@ -323,7 +323,11 @@ def check_05_flipped_prompt(answer, refiner=None, state=None, prompt=None, ancho
 def _per_seed(summary, metric: str, rows) -> tuple[np.ndarray, np.ndarray]:
     """The per-seed values of ``metric`` for the two ``rows`` of an ablation summary (dict or file)."""
     if not isinstance(summary, Mapping):
-        summary = json.loads(Path(COMMITTED_ABLATION if summary is None else summary).read_text())
+        path = Path(COMMITTED_ABLATION if summary is None else summary)
+        # An installed (not editable) package has no results/ beside it: say where to point instead.
+        _need(path.is_file(), f"no ablation summary at {path}; pass summary= the ablation.json of a "
+              "committed results/ablation-* folder or of your own `dg3dlab ablate` run")
+        summary = json.loads(path.read_text())
     by_name = {r["name"]: r for r in summary["rows"]}
     _need(len(rows) == 2 and all(r in by_name for r in rows), f"rows must name two rows of the summary, got {rows}")
     a, b = (np.asarray(by_name[r]["metrics"][metric]["per_seed"], float) for r in rows)

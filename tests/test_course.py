@@ -155,6 +155,12 @@ def test_check_result_prints_one_line_and_is_true_only_when_passed():
             == "✗ 03.3 OT cost: expected a dict {M: seconds} with at least 3 sizes, got None")
 
 
-def test_a_check_reports_an_error_of_its_own_inputs_instead_of_raising(tmp_path):
+def test_a_missing_summary_says_where_to_point_instead_of_raising(tmp_path):
     result = course.check_06_ttest(0.01, summary=tmp_path / "missing.json")
-    assert not result and "could not run" in result.message and "missing.json" in result.message
+    assert not result and "missing.json" in result.message and "pass summary=" in result.message
+
+
+def test_a_check_reports_an_error_of_its_own_inputs_instead_of_raising(tmp_path):
+    (tmp_path / "broken.json").write_text("{not json")
+    result = course.check_06_ttest(0.01, summary=tmp_path / "broken.json")
+    assert not result and "could not run" in result.message
