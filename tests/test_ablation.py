@@ -265,6 +265,29 @@ def test_the_protocols_fix_what_every_row_sees():
         assert local.anchor_features == (local.path in ("noise", "diffusion"))
 
 
+def test_pixel_aligned_reaches_every_row_under_local_and_is_refused_under_paper(capsys, tmp_path):
+    from dg3dlab.cli import build_parser
+    from dg3dlab.cli.commands import ablation_config
+    from dg3dlab.core.errors import UsageError
+    from dg3dlab.experiments.ablation import ROWS, _row_flow_config
+
+    def parse(*protocol_and_flags):
+        return build_parser().parse_args(["ablate", "--out", "o", "--preset", "classroom", "--protocol",
+                                          *protocol_and_flags])
+    cfg = ablation_config(parse("local", "--pixel-aligned"))
+    assert cfg.pixel_aligned
+    for row in [r for r in ROWS if r != "coarse"]:
+        fcfg = _row_flow_config(cfg, row, 0)
+        assert fcfg.pixel_aligned and fcfg.transport_anchors, row
+        assert fcfg.image == (row != "no-image")          # no-image: no prompt at all, so no pixels either
+    assert not ablation_config(parse("local")).pixel_aligned
+    with pytest.raises(UsageError, match="needs --protocol local"):
+        ablation_config(parse("paper", "--pixel-aligned"))
+    assert main(["ablate", "--preset", "smoke", "--protocol", "paper", "--pixel-aligned", "--out", str(tmp_path)]) == 2
+    assert "needs --protocol local" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())                   # refused before any set-up work
+
+
 def test_a_protocol_refuses_a_vae_with_the_other_decoder(smoke_vae):
     from dataclasses import replace
 

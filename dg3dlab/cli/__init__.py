@@ -235,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inference noise level of every row (default: the preset's, 0)")
     s.add_argument("--guidance", type=arg.positive_float, default=None,
                    help="inference guidance scale of every row (default: the preset's, 1)")
+    s.add_argument("--pixel-aligned", action="store_true",
+                   help="every row's image pathway also samples the prompt's features where each "
+                        "token's anchor projects, as the shipped refiner does (--protocol local only)")
     s.add_argument("--paper-inference", action="store_true",
                    help="also evaluate `full` at the paper's inference settings (noise level 100, "
                         "guidance 4) beside ours")

@@ -250,7 +250,11 @@ def ablation_config(args):
     cfg = ABLATION_PRESETS[args.preset]
     changes = {"protocol": args.protocol, "eval_shapes": args.eval_shapes, "steps": args.steps,
                "noise_level": args.noise_level, "guidance": args.guidance,
-               "paper_inference": args.paper_inference or None}
+               "paper_inference": args.paper_inference or None,
+               "pixel_aligned": getattr(args, "pixel_aligned", False) or None}
+    if changes["pixel_aligned"] and args.protocol == "paper":
+        raise UsageError("--pixel-aligned needs --protocol local: the paper protocol is the paper's "
+                         "rows exactly, whose image pathway is cross-attention only")
     return replace(cfg, **{k: v for k, v in changes.items() if v is not None})
 
 
@@ -268,6 +272,7 @@ def cmd_ablate(args) -> int:
         rewrite_report(out)
         print((out / "ablation.md").read_text())
         return 0
+    cfg = ablation_config(args)   # a bad combination of options fails before any set-up work
     t0 = time.perf_counter()
     if args.preset == "smoke" and args.vae is None:
         # The smoke suite is self-contained: tiny pairs and a tiny VAE made on the spot.
@@ -277,7 +282,6 @@ def cmd_ablate(args) -> int:
         vae_path = args.vae or (default_paper_vae_checkpoint() if args.protocol == "paper" else None)
         vae, vae_payload, vae_ckpt = _load_vae(vae_path, args.device)
         root = training_pairs(vae_payload["train_config"], args.data, args.workers, quiet=args.quiet)
-    cfg = ablation_config(args)
     summary = run_ablation(out, vae, root, cfg, list(range(args.seeds)),
                            rows, features="inception" if args.inception else "hog",
                            inception=args.inception, device=args.device, progress=not args.quiet,
