@@ -10,6 +10,7 @@ Written by ``dg3dlab table2`` as table2.md and table2.png.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
@@ -159,7 +160,12 @@ def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
     ax.invert_yaxis()
     positive = sorted(w for w in half_widths if w > 0)
     if positive:
-        ax.set_xscale("symlog", linthresh=positive[len(positive) // 2])
+        ax.set_xscale("symlog", linthresh=positive[len(positive) // 2], linscale=2)
+    ax.margins(x=0.06)   # the outermost interval's cap inside the frame
+    low, high = ax.get_xlim()
+    if positive and low < 0:   # widen the left side to a labelled decade beyond the linear part
+        linthresh = positive[len(positive) // 2]
+        ax.set_xlim(-(10.0 ** math.ceil(math.log10(max(-low, 1.5 * linthresh)))), high)
     sense = "> 0 is worse" if key in LOWER_IS_BETTER else "> 0 is better"
     ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over shapes")
     ax.set_title("Table 2: each row against full, under each decoder protocol", fontsize=10)
