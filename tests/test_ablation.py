@@ -339,7 +339,11 @@ def test_a_variant_is_a_row_and_every_call_stays_in_the_manifest(smoke_suite, tm
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["rows"] == ["coarse", "anchor-transport"]
     assert manifest["earlier_calls"] == [first]
-    assert "| `anchor-transport` |" in (out / "ablation.md").read_text()
+    text = (out / "ablation.md").read_text()
+    assert "| `anchor-transport` |" in text
+    # neither cross-attn nor no-tm nor full in this call: no ratio, rather than one "not reached"
+    assert json.loads((out / "ablation.json").read_text())["efficiency"]["ratios"] == {}
+    assert "Ratios: none (no cross-attn or no-tm row)." in text
 
 
 def test_a_protocol_suite_on_a_test_folder_reports_intervals_and_both_inferences(smoke_pairs, smoke_vae,

@@ -149,6 +149,8 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
     # A row that never reaches the target within the budget still bounds its ratio from below.
     ratios, lower_bounds = {}, {}
     for other in ("cross-attn", "no-tm"):
+        if other not in by_name or "full" not in by_name:
+            continue   # a suite without the row has no ratio to give, not one "not reached"
         a, b = mean_hits(other), mean_hits("full")
         ratios[f"{other}/full"] = a / b if a is not None and b else None
         hits = by_name.get(other, {}).get("steps_to_target")
@@ -235,7 +237,7 @@ def markdown_table(summary: dict) -> str:
         bound = eff.get("ratio_lower_bounds", {}).get(k)
         return f"{k} > {bound:.2f} (not reached)" if bound else f"{k}: not reached"
 
-    ratio = ", ".join(ratio_text(k, v) for k, v in eff["ratios"].items())
+    ratio = ", ".join(ratio_text(k, v) for k, v in eff["ratios"].items()) or "none (no cross-attn or no-tm row)"
     n_seeds = len(summary["seeds"])
     ev = summary.get("evaluation") or {}
     where = (f"{ev.get('n_shapes', summary['config']['eval_shapes'])} shapes of "

@@ -108,7 +108,7 @@ def markdown(summaries: dict[str, dict]) -> str:
                 cells += ["–"] * 4
                 continue
             dirs = "/".join(p[k]["direction"] for k in COMPARED)
-            cells += [_interval_text(p["chamfer_l1"]["interval"], 4), _interval_text(p["kid"]["interval"], 4),
+            cells += [_interval_text(p["chamfer_l1"]["interval"], 4), _interval_text(p["kid"]["interval"], 5),
                       dirs, agreement(e["paper"], p)]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Directions: CD-L1/KID of the row against `full` — worse or better only where the 95 % "
