@@ -18,8 +18,6 @@ Skipped without Chromium (unless ``DG3DLAB_REQUIRE_BROWSER=1``) or without EGL (
 
 from __future__ import annotations
 
-import base64
-import io
 import json
 import os
 import shutil
@@ -33,7 +31,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
 from test_viewer_browser import _ink, browser  # noqa: F401  (``browser``: the Chromium fixture)
 
 from dg3dlab.viz.headless import egl_available
@@ -212,12 +209,6 @@ def _rect(tools, s: str, js_element: str) -> dict | None:
     }})()""")
 
 
-def _shot(tools, s: str, r: dict) -> np.ndarray:
-    clip = {k: r[k] for k in ("x", "y", "width", "height")} | {"scale": 1}
-    png = base64.b64decode(tools.call("Page.captureScreenshot", s, format="png", clip=clip)["data"])
-    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
-
-
 def _changed(a: np.ndarray, b: np.ndarray) -> float:
     if a.shape != b.shape:
         return 1.0
@@ -233,9 +224,7 @@ def _key(tools, s: str, key: str, code: int, times: int = 1) -> None:
 
 
 def _open(tools, lab: Lab, path: str) -> str:
-    s = tools.open(f"{lab.base}/lab/tree/{path}?token={TOKEN}")
-    tools.call("Emulation.setDeviceMetricsOverride", s, width=VIEW[0], height=VIEW[1],
-                 deviceScaleFactor=1, mobile=False)
+    s = tools.open(f"{lab.base}/lab/tree/{path}?token={TOKEN}", size=VIEW)
     tools.wait_until(s, f"!!(window.jupyterapp && {_panel(path)})", timeout=90)
     return s
 
@@ -261,23 +250,23 @@ def test_live_lab_runs_notebooks_draws_turns_and_stays_offline(browser, lab):  #
     end = time.monotonic() + 60                                    # k3d draws once its JS loaded
     while time.monotonic() < end:
         rect = _rect(browser, s, K3D_CANVAS)
-        if rect and _ink(_shot(browser, s, rect)).mean() >= 0.01:
+        if rect and _ink(browser.screenshot(s, clip=rect)).mean() >= 0.01:
             break
         browser.pump(0.5)
     assert rect, "no k3d canvas with a size in notebook 00's outputs"
     browser.pump(1.0)
-    before = _shot(browser, s, rect)
+    before = browser.screenshot(s, clip=rect)
     ink = _ink(before).mean()
     assert ink >= 0.01, f"the k3d canvas is blank: {ink:.2%} ink"
     browser.pump(1.0)
-    assert _changed(before, _shot(browser, s, rect)) < 0.005, "the k3d view changes on its own"
+    assert _changed(before, browser.screenshot(s, clip=rect)) < 0.005, "the k3d view changes on its own"
     cx, cy = rect["x"] + rect["width"] / 2, rect["y"] + rect["height"] / 2
     browser.drag(s, (cx - 80, cy), (cx + 80, cy + 20))
     moved = 0.0
     end = time.monotonic() + 10
     while time.monotonic() < end and moved < 0.005:
         browser.pump(0.5)
-        moved = _changed(before, _shot(browser, s, rect))
+        moved = _changed(before, browser.screenshot(s, clip=rect))
     assert moved >= 0.005, f"a drag did not turn the k3d view ({moved:.2%} of pixels changed)"
     browser.evaluate(s, f"{_panel(nb00)}.sessionContext.shutdown().then(() => true)")
 
@@ -298,7 +287,7 @@ def test_live_lab_runs_notebooks_draws_turns_and_stays_offline(browser, lab):  #
     img_rect = _rect(browser, s, plot)
     assert img_rect, "no plot under the channel slider"
     src0 = browser.evaluate(s, f"({plot}).src")
-    shot0 = _shot(browser, s, img_rect)
+    shot0 = browser.screenshot(s, clip=img_rect)
     readout = f"({slider}).querySelector('.widget-readout').textContent.trim()"
     value0 = browser.evaluate(s, readout)
     browser.evaluate(s, f"({slider}).querySelector('.noUi-handle').focus(), true")
@@ -307,7 +296,7 @@ def test_live_lab_runs_notebooks_draws_turns_and_stays_offline(browser, lab):  #
     browser.wait_until(s, f"!!({plot}) && ({plot}).complete && ({plot}).src !== {json.dumps(src0)}", timeout=60)
     browser.pump(0.5)
     img_rect = _rect(browser, s, plot)
-    assert _changed(shot0, _shot(browser, s, img_rect)) > 0.001, "the slider's plot did not change on screen"
+    assert _changed(shot0, browser.screenshot(s, clip=img_rect)) > 0.001, "the slider's plot did not change on screen"
     st = browser.evaluate(s, _state(nb04))
     assert not st["errors"] and not st["stderr"], f"moving the slider: {st}"
 

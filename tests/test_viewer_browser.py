@@ -125,19 +125,22 @@ class DevTools:
                 raise TimeoutError(expression)
             self.pump(0.25)
 
-    def open(self, url: str) -> str:
+    def open(self, url: str, size: tuple[int, int] = SIZE) -> str:
+        """A new tab of ``size`` CSS px (width, height) navigating to ``url``; its session id."""
         target = self.call("Target.createTarget", url="about:blank")["targetId"]
         s = self.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
         for domain in ("Page", "Runtime", "Network", "Log"):
             self.call(f"{domain}.enable", s)
         self.call("Target.setAutoAttach", s, autoAttach=True, waitForDebuggerOnStart=True, flatten=True)
-        self.call("Emulation.setDeviceMetricsOverride", s, width=SIZE[0], height=SIZE[1],
+        self.call("Emulation.setDeviceMetricsOverride", s, width=size[0], height=size[1],
                   deviceScaleFactor=1, mobile=False)
         self.call("Page.navigate", s, url=url)
         return s
 
-    def screenshot(self, s: str) -> np.ndarray:
-        png = base64.b64decode(self.call("Page.captureScreenshot", s, format="png")["data"])
+    def screenshot(self, s: str, clip: dict | None = None) -> np.ndarray:
+        """RGB of the tab (int), or of ``clip`` — a box {x, y, width, height} in CSS px."""
+        region = {} if clip is None else {"clip": {k: clip[k] for k in ("x", "y", "width", "height")} | {"scale": 1}}
+        png = base64.b64decode(self.call("Page.captureScreenshot", s, format="png", **region)["data"])
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(int)
 
     def drag(self, s: str, start, end, steps: int = 12) -> None:

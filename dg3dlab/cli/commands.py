@@ -251,7 +251,7 @@ def ablation_config(args):
     changes = {"protocol": args.protocol, "eval_shapes": args.eval_shapes, "steps": args.steps,
                "noise_level": args.noise_level, "guidance": args.guidance,
                "paper_inference": args.paper_inference or None,
-               "pixel_aligned": getattr(args, "pixel_aligned", False) or None}
+               "pixel_aligned": args.pixel_aligned or None}
     if changes["pixel_aligned"] and args.protocol == "paper":
         raise UsageError("--pixel-aligned needs --protocol local: the paper protocol is the paper's "
                          "rows exactly, whose image pathway is cross-attention only")

@@ -159,12 +159,12 @@ def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
                   [f"{e['row']}  (paper: {e['paper'] or '–'})" for e in table], fontsize=8)
     ax.invert_yaxis()
     positive = sorted(w for w in half_widths if w > 0)
-    if positive:
-        ax.set_xscale("symlog", linthresh=positive[len(positive) // 2], linscale=2)
+    linthresh = positive[len(positive) // 2] if positive else None   # the median half-width
+    if linthresh:
+        ax.set_xscale("symlog", linthresh=linthresh, linscale=2)
     ax.margins(x=0.06)   # the outermost interval's cap inside the frame
     low, high = ax.get_xlim()
-    if positive and low < 0:   # widen the left side to a labelled decade beyond the linear part
-        linthresh = positive[len(positive) // 2]
+    if linthresh and low < 0:   # widen the left side to a labelled decade beyond the linear part
         ax.set_xlim(-(10.0 ** math.ceil(math.log10(max(-low, 1.5 * linthresh)))), high)
     sense = "> 0 is worse" if key in LOWER_IS_BETTER else "> 0 is better"
     ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over shapes")
