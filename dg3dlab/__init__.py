@@ -12,9 +12,10 @@ imports included):
   data         procedural shape families, degradations, coarse–fine pairs, samples     (paper §3.3)
   nn           Fourier embeddings and attention blocks
   vae          the VecSet VAE: config, model, training, autoencoding, evaluation       (paper §3.1)
-  refiner      matching, flow, DiT, image encoder, latents, training, sampling,
-               evaluation                                                              (paper §3.2)
-  experiments  Fréchet distance over renders, the Table 2 ablation suite and report    (paper §4)
+  refiner      matching, objectives (data flow, noise flow, diffusion), DiT, image
+               encoder, latents, training, sampling, evaluation                        (paper §3.2)
+  experiments  Fréchet distance over renders, the Table 2 ablation suite and report;   (paper §4)
+               the out-of-family meshes and the OOD-score calibration
   pipeline     refine a user's mesh: mesh (+ image) → refined mesh in its own frame
   viz          static pictures, 3D views, demo figures
   workbench    the notebooks' model loader

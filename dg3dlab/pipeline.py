@@ -29,10 +29,9 @@ from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.refiner.flow import Trajectory
 from dg3dlab.refiner.model import Refiner
-from dg3dlab.refiner.ood import (CALIBRATION_SUFFIX, OODCalibration, OODCheck, check_score,
-                                 SCORE_NAME, find_calibration, load_calibration,
-                                 score_points)
-from dg3dlab.refiner.sampling import prompt_image, refine_latent
+from dg3dlab.refiner.ood import SCORE_NAME, OODCheck, check_score, surface_error
+from dg3dlab.refiner.ood import resolve_calibration as resolve_calibration   # re-exported
+from dg3dlab.refiner.sampling import encode_samples, prompt_image, refine_latent
 from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.vae.model import VecSetVAE
 
@@ -57,8 +56,6 @@ class RefineResult:
 
 def load_image(path) -> np.ndarray:
     """An image file → (H, W, 3) uint8; anything unreadable gives one-line :class:`ImageError`."""
-    from pathlib import Path
-
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
@@ -77,43 +74,30 @@ def load_image(path) -> np.ndarray:
     return img
 
 
-def resolve_calibration(vae: VecSetVAE, calibration="auto") -> tuple[OODCalibration | None, str]:
-    """The OOD calibration to check an input against → (calibration or None, where it came from or
-    why there is none). ``calibration``: "auto" (the shipped one, if made for ``vae``), an
-    :class:`~dg3dlab.refiner.ood.OODCalibration`, a ``.ood.json`` file, a refiner checkpoint (the
-    calibration beside it, else the shipped one), or None (no threshold)."""
-    if calibration is None:
-        return None, "none given"
-    if isinstance(calibration, OODCalibration):
-        return calibration, "given"
-    if isinstance(calibration, str) and calibration == "auto":
-        return find_calibration(vae)
-    path = Path(calibration)
-    if path.name.endswith(CALIBRATION_SUFFIX):
-        return load_calibration(path, vae)
-    return find_calibration(vae, path)
-
-
 def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
                 image: np.ndarray | None = None, settings: RefineSettings = RefineSettings(),
                 progress: bool = False, calibration="auto") -> RefineResult:
     """Refine a (validated) mesh in any frame; the result comes back in the same frame.
 
-    ``calibration`` (:func:`resolve_calibration`: default the shipped one) sets the threshold of
-    the input's out-of-distribution score, reported in ``RefineResult.ood``; refinement goes on
-    whatever the score."""
+    ``calibration`` (:func:`~dg3dlab.refiner.ood.resolve_calibration`: default the shipped one)
+    sets the threshold of the input's out-of-distribution score, reported in ``RefineResult.ood``;
+    refinement goes on whatever the score. The input is encoded once: the score reads the
+    encoding the flow starts from."""
     seconds = {}
     t0 = time.perf_counter()
     unit, norm = normalize_mesh(mesh)
     surface = sample_surface(unit, settings.n_points, seed=settings.seed)
-    img, source = prompt_image(refiner, unit, image)
+    img, source = prompt_image(refiner, unit, image, settings.prompt_size)
+    enc = encode_samples(vae, surface.points, surface.normals, settings)
     cal, note = resolve_calibration(vae, calibration)
     name = cal.score if cal is not None else SCORE_NAME
-    ood = check_score(score_points(vae, surface.points, surface.normals, settings, name), cal, note)
-    seconds["prepare"] = time.perf_counter() - t0   # normalise, sample, prompt, OOD score
+    score = surface_error(vae, enc.z, enc.query_points, surface.points, seed=settings.seed,
+                          name=name)
+    ood = check_score(score, cal, note)
+    seconds["prepare"] = time.perf_counter() - t0   # normalise, sample, prompt, encode, OOD score
     t0 = time.perf_counter()
     traj, anchors = refine_latent(refiner, vae, surface.points, surface.normals, img, settings,
-                                  progress)
+                                  progress, encoded=enc)
     seconds["flow"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     z, moved = refiner.from_state(traj.final, anchors)

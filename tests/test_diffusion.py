@@ -18,7 +18,7 @@ from dg3dlab.refiner.diffusion import DDIMTrajectory, ddim, ddim_levels, diffusi
 from dg3dlab.refiner.flow import NoiseSchedule, euler, guided
 from dg3dlab.refiner.model import Refiner, build_refiner_from_checkpoint
 from dg3dlab.refiner.sampling import refine_latent, sample_latents
-from dg3dlab.refiner.train import diffusion_loss, train_flow
+from dg3dlab.refiner.train import flow_loss, train_flow
 
 SMOKE = DIT_PRESETS["smoke"]
 C = SMOKE.latent_channels
@@ -64,9 +64,10 @@ def test_forward_noising_matches_hand_computed_values():
 
 
 def test_ddpm_loss_is_zero_for_an_oracle_network_and_reads_the_drawn_noise():
-    """diffusion_loss feeds x_k at time k/1000 and the coarse states; an oracle that inverts
-    x_k = sqrt(ᾱ_k)·z1 + sqrt(1 − ᾱ_k)·ε returns ε, so the loss is 0; a zero network scores the
-    mean of ε² with ε drawn from ``gen`` — every state channel, the anchor offsets included."""
+    """The diffusion objective's loss (through flow_loss) feeds x_k at time k/1000 and the coarse
+    states; an oracle that inverts x_k = sqrt(ᾱ_k)·z1 + sqrt(1 − ᾱ_k)·ε returns ε, so the loss is
+    0; a zero network scores the mean of ε² with ε drawn from ``gen`` — every state channel, the
+    anchor offsets included."""
     refiner = Refiner(SMOKE, image=False, path="diffusion", transport_anchors=True)
     g = torch.Generator().manual_seed(3)
     z0, z1 = (torch.randn(4, 6, C + 3, generator=g, dtype=torch.float64) for _ in range(2))
@@ -80,18 +81,18 @@ def test_ddpm_loss_is_zero_for_an_oracle_network_and_reads_the_drawn_noise():
         assert coarse is z0
         return _exact_eps(z1)(x, t)
 
-    refiner.velocity = oracle
-    loss = diffusion_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    refiner.predict = oracle
+    loss = flow_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
     assert float(loss) < 1e-12
     np.testing.assert_array_equal(seen["levels"].numpy(), np.random.default_rng(0).integers(0, 1000, 4))
 
-    refiner.velocity = lambda x, t, *a, **k: torch.zeros_like(x)
-    loss = diffusion_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    refiner.predict = lambda x, t, *a, **k: torch.zeros_like(x)
+    loss = flow_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
     eps = torch.randn(z1.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     assert float(loss) == pytest.approx(float(eps.pow(2).mean()), rel=1e-6) and float(loss) > 0.5
-    refiner.velocity = lambda x, t, *a, **k: _exact_eps(z0)(x, t)          # exact for the wrong x0
-    assert float(diffusion_loss(refiner, batch, cfg, np.random.default_rng(0),
-                                torch.Generator().manual_seed(0))) > 1e-3
+    refiner.predict = lambda x, t, *a, **k: _exact_eps(z0)(x, t)          # exact for the wrong x0
+    assert float(flow_loss(refiner, batch, cfg, np.random.default_rng(0),
+                           torch.Generator().manual_seed(0))) > 1e-3
 
 
 @pytest.mark.parametrize("steps", [1, 2, 7, 10, 50, 1000])
@@ -189,10 +190,10 @@ def test_guidance_on_eps_scale_one_is_the_conditional_noise():
         prompt = refiner.encode_images(torch.randint(0, 256, (2, 32, 32, 3), dtype=torch.uint8), anchors)
         cond = refiner.dit(x, t, prompt.tokens, coarse, prompt.pixel)
         uncond = refiner.dit(x, t, torch.zeros_like(prompt.tokens), coarse, torch.zeros_like(prompt.pixel))
-        torch.testing.assert_close(refiner.velocity(x, t, prompt, coarse, 1.0), cond)
+        torch.testing.assert_close(refiner.predict(x, t, prompt, coarse, 1.0), cond)
         assert float((cond - uncond).abs().max()) > 1e-4       # the prompt matters, so scale matters
-        torch.testing.assert_close(refiner.velocity(x, t, prompt, coarse, 3.0), uncond + 3.0 * (cond - uncond))
-        torch.testing.assert_close(refiner.velocity(x, t, prompt, coarse, 3.0), guided(cond, uncond, 3.0))
+        torch.testing.assert_close(refiner.predict(x, t, prompt, coarse, 3.0), uncond + 3.0 * (cond - uncond))
+        torch.testing.assert_close(refiner.predict(x, t, prompt, coarse, 3.0), guided(cond, uncond, 3.0))
         # DDIM with guidance is DDIM on the guided ε
         z0 = coarse
         traj = sample_latents(refiner, z0, torch.zeros(2, 32, 32, 3, dtype=torch.uint8), 3, guidance=2.0,
@@ -239,16 +240,16 @@ def test_anchor_features_reach_the_network_only_through_the_anchor_embedding(pat
     t = torch.tensor([0.5, 0.1])
     with torch.no_grad():
         prompt = plain.encode_images(torch.randint(0, 256, (2, 32, 32, 3), dtype=torch.uint8), anchors)
-        out = plain.velocity(x, t, prompt, coarse)
-        torch.testing.assert_close(plain.velocity(x, t, prompt, coarse, anchors=anchors[:, perm]), out)
-        torch.testing.assert_close(anchored.velocity(x, t, prompt, coarse, anchors=anchors), out)
+        out = plain.predict(x, t, prompt, coarse)
+        torch.testing.assert_close(plain.predict(x, t, prompt, coarse, anchors=anchors[:, perm]), out)
+        torch.testing.assert_close(anchored.predict(x, t, prompt, coarse, anchors=anchors), out)
         anchored.dit.token_feature_in.weight[:, -extra:].normal_(0, 0.5, generator=g)
         for p in (prompt, prompt.unconditional(), None):
-            a = anchored.velocity(x, t, p, coarse, anchors=anchors)
-            b = anchored.velocity(x, t, p, coarse, anchors=anchors[:, perm])
+            a = anchored.predict(x, t, p, coarse, anchors=anchors)
+            b = anchored.predict(x, t, p, coarse, anchors=anchors[:, perm])
             assert float((a - b).abs().max()) > 1e-3
         with pytest.raises(ValueError, match="anchor"):
-            anchored.velocity(x, t, prompt, coarse)
+            anchored.predict(x, t, prompt, coarse)
     # without an image the anchor embedding is the whole per-token feature
     bare = Refiner(SMOKE, image=False, path=path, anchor_features=True)
     assert bare.dit.config.token_feature_dim == extra and not bare.pixel_aligned

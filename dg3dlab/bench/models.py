@@ -93,7 +93,7 @@ def _dit_step_fn(bf16: bool):
     model = build_refiner("classroom", cfg, vae_cfg.latent_channels, vae_cfg.n_tokens)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     g = torch.Generator().manual_seed(0)
-    shape = (cfg.batch_size, vae_cfg.n_tokens, model.dit.config.latent_channels)   # the flow state
+    shape = (cfg.batch_size, vae_cfg.n_tokens, model.state_channels)   # the flow state
     batch = {"z0": torch.randn(shape, generator=g), "z1": torch.randn(shape, generator=g),
              "images": torch.randint(0, 255, (cfg.batch_size, cfg.image_size, cfg.image_size, 3),
                                      generator=g, dtype=torch.uint8),

@@ -41,6 +41,17 @@ def lr_factor(step: int, cfg: Schedule) -> float:
 
 
 
+ADAM_BETAS = (0.9, 0.99)
+"""AdamW's (β1, β2) for a training config that does not set ``adam_beta1`` / ``adam_beta2``."""
+
+
+def adam_betas(cfg) -> tuple[float, float]:
+    """(β1, β2) of AdamW for a stage's training config: its ``adam_beta1`` / ``adam_beta2`` fields,
+    each defaulting to :data:`ADAM_BETAS` where the config has none."""
+    return (float(getattr(cfg, "adam_beta1", ADAM_BETAS[0])),
+            float(getattr(cfg, "adam_beta2", ADAM_BETAS[1])))
+
+
 def _step_generators(seed: int, step: int, device) -> tuple[np.random.Generator, torch.Generator]:
     rng = np.random.default_rng([seed, step])
     gen = torch.Generator(device=device).manual_seed(int(rng.integers(2 ** 62)))
@@ -153,7 +164,8 @@ class TrainingRun:
     with ``info``. ``cfg`` needs steps, lr, weight_decay, grad_clip, bf16, seed, eval_every,
     checkpoint_every, warmup and min_lr_ratio; an optional ``ema_decay`` (None: off) makes the
     weights checkpoint, and the periodic evaluation, the weights' moving average
-    (:class:`WeightEMA`; the state file keeps both).
+    (:class:`WeightEMA`; the state file keeps both); optional ``adam_beta1`` / ``adam_beta2`` set
+    AdamW's moment decays (:func:`adam_betas`).
     """
 
     def __init__(self, out: str | Path, kind: str, model: torch.nn.Module, cfg, identity: dict,
@@ -162,7 +174,7 @@ class TrainingRun:
         self.kind, self.model, self.cfg, self.device = kind, model, cfg, device
         self.identity, self.info = identity, info
         self.opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
-                                     betas=(0.9, 0.99))
+                                     betas=adam_betas(cfg))
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lambda s: lr_factor(s, cfg))
         decay = getattr(cfg, "ema_decay", None)
         self.ema = WeightEMA(model, decay) if decay is not None else None

@@ -20,6 +20,9 @@ flow's training and method switches (:class:`FlowTrainConfig`), the inference se
 ``cross-attn-anchored``  ``cross-attn`` + each token's anchor embedding in its input
 ``diffusion-anchored``   ``diffusion`` + each token's anchor embedding in its input
 ==================  ================================================================================
+
+Each ``path`` names an objective of :mod:`dg3dlab.refiner.objectives`: its loss, its sampler and
+what the network's output means.
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ from dg3dlab.geometry.grid import DEFAULT_NARROW_BAND
 
 @dataclass(frozen=True)
 class DiTConfig:
-    """Architecture of the :class:`~dg3dlab.refiner.dit.DiT` velocity network: the token channels C,
-    width W, depth (blocks), heads, MLP ratio, the condition widths and the optional inputs."""
+    """Architecture of the :class:`~dg3dlab.refiner.dit.DiT` velocity network: the VAE's token
+    channels C and the state's extra channels (:attr:`state_channels` = their sum), width W, depth
+    (blocks), heads, MLP ratio, the condition widths, the optional inputs and the time features."""
 
     latent_channels: int = 16     # C of the VAE
     width: int = 192
@@ -45,6 +49,14 @@ class DiTConfig:
     n_tokens: int = 256             # only used when token_positions
     token_feature_dim: int = 0      # per-token condition added to the token input (pixel-aligned
                                     # image features; 0: none)
+    extra_state_channels: int = 0   # flow-state channels beyond C (3: the anchor offsets of anchor
+                                    # transport, set by the Refiner)
+    time_dim: int = 256             # sinusoidal time features (DiT's frequency embedding size)
+
+    @property
+    def state_channels(self) -> int:
+        """Channels of the flow state the DiT reads and returns: C + :attr:`extra_state_channels`."""
+        return self.latent_channels + self.extra_state_channels
 
 
 DIT_PRESETS: dict[str, DiTConfig] = {
@@ -62,9 +74,10 @@ class FlowTrainConfig:
     """Optimisation and method switches of the flow.
 
     strategy:      token matching used to build (z0, z1) (see :mod:`dg3dlab.refiner.matching`)
-    path:          "data" (coarse → fine, DetailGen3D), "noise" (noise → fine, coarse by
-                   cross-attention) or "diffusion" (ε-prediction DDPM, noise → fine, coarse by
-                   cross-attention, DDIM sampling; see :mod:`dg3dlab.refiner.diffusion`)
+    path:          the objective (a key of :data:`dg3dlab.refiner.objectives.OBJECTIVES`): "data"
+                   (coarse → fine, DetailGen3D), "noise" (noise → fine, coarse by cross-attention)
+                   or "diffusion" (ε-prediction DDPM, noise → fine, coarse by cross-attention,
+                   DDIM sampling)
     image:         condition on the front-view prompt image
     noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it;
                    the noise-start paths have no z0 to augment)
@@ -76,6 +89,8 @@ class FlowTrainConfig:
     anchor_features: add a Fourier embedding of each token's coarse anchor to its input, never
                    dropped with the prompt (meant for the noise-start paths; see
                    :mod:`dg3dlab.refiner.model`)
+    anchor_frequencies: frequencies of that anchor embedding (also the pixel-aligned one's)
+    adam_beta1, adam_beta2: AdamW's moment decays (:class:`dg3dlab.core.training.TrainingRun`)
     """
 
     steps: int = 4000
@@ -95,6 +110,9 @@ class FlowTrainConfig:
     pixel_aligned: bool = False
     transport_anchors: bool = False
     anchor_features: bool = False
+    anchor_frequencies: int = 4
+    adam_beta1: float = 0.9
+    adam_beta2: float = 0.99
     eval_every: int = 250
     checkpoint_every: int = 250
     eval_shapes: int = 32
@@ -148,7 +166,9 @@ def variant_config(base: FlowTrainConfig, variant: str) -> FlowTrainConfig:
 class RefineSettings:
     """Inference knobs. steps: sampler steps (Euler/Heun; DDIM for a ``diffusion`` refiner, whose
     ``sampler`` must be "euler", the default, or "ddim"); guidance: CFG scale (1 = conditional only);
-    noise_level: integer DDPM level added to z0 first (0 = off; the paper's option is 100)."""
+    noise_level: integer DDPM level added to z0 first (0 = off; the paper's option is 100);
+    prompt_size: side in pixels of the prompt rendered from the input when none is given (as
+    the default pair folders' front views, ``PairConfig.image_resolution``)."""
 
     steps: int = 10
     guidance: float = 1.0
@@ -158,3 +178,4 @@ class RefineSettings:
     n_points: int = 20_000
     seed: int = 0
     narrow_band: float | None = DEFAULT_NARROW_BAND   # exact decoder queries near the surface only (None: all)
+    prompt_size: int = 128

@@ -16,7 +16,10 @@ The same DiT as the flow rows, with the coarse tokens given by cross-attention e
   per step, so at ``steps`` = the flow rows' Euler steps the number of network evaluations is the
   same. A step from level a to the next level b (ᾱ_b = 1 after the last evaluated level) is
       x̂0 = (x − sqrt(1 − ᾱ_a)·ε̂) / sqrt(ᾱ_a),   x ← sqrt(ᾱ_b)·x̂0 + sqrt(1 − ᾱ_b)·ε̂.
-  Classifier-free guidance applies to ε̂ (:meth:`dg3dlab.refiner.model.Refiner.velocity`).
+  Classifier-free guidance applies to ε̂ (:meth:`dg3dlab.refiner.model.Refiner.predict`).
+
+The objective object that trains and samples with these is
+:class:`dg3dlab.refiner.objectives.NoiseDiffusion`.
 
 Shapes: B batch, M tokens, C channels (the flow state's, anchor-offset channels included).
 """
@@ -28,10 +31,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dg3dlab.refiner.flow import NoiseSchedule, Trajectory, Velocity, flow_matching_loss
+from dg3dlab.refiner.flow import (NoiseSchedule, Trajectory, Velocity, flow_matching_loss,
+                                  step_range)
 
 SCHEDULE = NoiseSchedule()
-"""The schedule the ``diffusion`` path trains and samples with (1000 levels, β 1e-4 → 0.02)."""
+"""The schedule every objective draws its noise from (1000 levels, β 1e-4 → 0.02): the ``diffusion``
+path trains and samples with it, the flows' noise augmentation uses it, and the DiT's time features
+are those of ``n_levels``·t (:mod:`dg3dlab.refiner.dit`)."""
 
 
 def diffusion_time(level: torch.Tensor, schedule: NoiseSchedule = SCHEDULE,
@@ -82,7 +88,7 @@ def ddim(eps: Velocity, x: torch.Tensor, steps: int, schedule: NoiseSchedule = S
     levels = ddim_levels(steps, schedule)
     alpha_bar = schedule.alpha_bar
     states = [x]
-    for i in _progress(steps, progress):
+    for i in step_range(steps, progress, "ddim"):
         a, b = float(alpha_bar[levels[i]]), float(alpha_bar[levels[i + 1]])
         t = torch.full((x.shape[0],), float(levels[i]) / schedule.n_levels,
                        dtype=x.dtype, device=x.device)                                # (B,)
@@ -94,9 +100,3 @@ def ddim(eps: Velocity, x: torch.Tensor, steps: int, schedule: NoiseSchedule = S
     return DDIMTrajectory(torch.stack(states), (level_t.double() / schedule.n_levels).to(x.dtype),
                           level_t)
 
-
-def _progress(steps: int, progress: bool):
-    if not progress:
-        return range(steps)
-    from tqdm.auto import tqdm
-    return tqdm(range(steps), desc="ddim", unit="step", leave=False)

@@ -2,9 +2,11 @@
 
 Read top to bottom:
 
-1. **Time.** t ∈ [0, 1] → sinusoidal features of 1000·t → MLP → a width-W vector c.
-2. **Tokens.** z_t (B, M, C) → Linear → (B, M, W). No positional embedding by default (as the
-   release): token i's identity is its index, which is what token matching makes meaningful.
+1. **Time.** t ∈ [0, 1] → ``time_dim`` sinusoidal features of T·t (T = the noise schedule's
+   ``n_levels``, 1000, so t = k / T gives DDPM level k's features) → MLP → a width-W vector c.
+2. **Tokens.** z_t (B, M, C) → Linear → (B, M, W), C the state's channels
+   (:attr:`DiTConfig.state_channels`). No positional embedding by default (as the release):
+   token i's identity is its index, which is what token matching makes meaningful.
 3. **Blocks.** Each block modulates three sub-layers with (shift, scale, gate) from an MLP of c
    (adaLN, DiT): self-attention over tokens, cross-attention to the condition tokens, GELU FFN.
    All gates and the final layer start at zero, so an untrained model predicts v = 0 and the
@@ -16,8 +18,8 @@ point projects into the prompt image (pixel-aligned, our addition for small data
 embedding of that anchor (anchor features, for the noise-start rows) — see
 :mod:`dg3dlab.refiner.model` — projected by one linear layer and added to the token input.
 
-The ``diffusion`` row (:mod:`dg3dlab.refiner.diffusion`) uses the same network unchanged and reads
-its output as the predicted noise ε̂ instead of a velocity (time input k / 1000 for DDPM level k).
+The ``diffusion`` objective (:mod:`dg3dlab.refiner.objectives`) uses the same network unchanged and
+reads its output as the predicted noise ε̂ instead of a velocity (time input k / T for DDPM level k).
 
 Conditions (``context``): image-prompt tokens (B, P, D_img) and/or the coarse latent tokens
 (B, M, C) for the noise → fine ablation; each has its own projection to W, then they are
@@ -36,14 +38,17 @@ from torch import nn
 
 from dg3dlab.nn.attention import MLP, Attention
 from dg3dlab.refiner.config import DIT_PRESETS, DiTConfig
+from dg3dlab.refiner.diffusion import SCHEDULE
 
 
-def timestep_features(t: torch.Tensor, dim: int, max_period: float = 10_000.0) -> torch.Tensor:
-    """(B,) times in [0, 1] → (B, dim) sinusoidal features of 1000·t (as DiT / DDPM)."""
+def timestep_features(t: torch.Tensor, dim: int, max_period: float = 10_000.0,
+                      scale: float = SCHEDULE.n_levels) -> torch.Tensor:
+    """(B,) times in [0, 1] → (B, dim) sinusoidal features of scale·t (as DiT / DDPM; ``scale``
+    the noise schedule's n_levels, so t = k / n_levels gives the features of integer level k)."""
     half = dim // 2
     freqs = torch.exp(-math.log(max_period) * torch.arange(half, dtype=torch.float32,
                                                            device=t.device) / half)  # (dim/2,)
-    angles = 1000.0 * t.float()[:, None] * freqs[None]                    # (B, dim/2)
+    angles = float(scale) * t.float()[:, None] * freqs[None]              # (B, dim/2)
     return torch.cat([torch.cos(angles), torch.sin(angles)], dim=-1)      # (B, dim)
 
 
@@ -87,27 +92,28 @@ class DiTBlock(nn.Module):
 class DiT(nn.Module):
     """The velocity network v(z_t, t, conditions) of the module docstring. Holds its
     :class:`DiTConfig` (``config``), the time MLP, the input projections of the tokens and of each
-    condition, ``depth`` blocks (:class:`DiTBlock`) and the zero-initialised adaLN output layer."""
+    condition, ``depth`` blocks (:class:`DiTBlock`) and the zero-initialised adaLN output layer.
+    ``time_scale``: the T of the time features (T·t), the noise schedule's ``n_levels``."""
 
-    def __init__(self, config: DiTConfig):
+    def __init__(self, config: DiTConfig, time_scale: float = SCHEDULE.n_levels):
         super().__init__()
         self.config = config
-        w = config.width
-        self.time_dim = 256
+        w, c = config.width, config.state_channels
+        self.time_dim, self.time_scale = config.time_dim, float(time_scale)
         self.time_mlp = nn.Sequential(nn.Linear(self.time_dim, w), nn.SiLU(), nn.Linear(w, w))
-        self.token_in = nn.Linear(config.latent_channels, w)
+        self.token_in = nn.Linear(c, w)
         self.positions = (nn.Parameter(torch.zeros(1, config.n_tokens, w))
                           if config.token_positions else None)
         self.image_in = nn.Linear(config.image_dim, w) if config.image_dim else None
         self.token_feature_in = (nn.Linear(config.token_feature_dim, w)
                                  if config.token_feature_dim else None)
-        self.coarse_in = nn.Linear(config.latent_channels, w) if config.coarse_condition else None
+        self.coarse_in = nn.Linear(c, w) if config.coarse_condition else None
         cross = self.image_in is not None or self.coarse_in is not None
         self.blocks = nn.ModuleList(DiTBlock(w, config.heads, config.mlp_ratio, cross)
                                     for _ in range(config.depth))
         self.norm_out = nn.LayerNorm(w, elementwise_affine=False)
         self.out_modulation = nn.Linear(w, 2 * w)
-        self.out = nn.Linear(w, config.latent_channels)
+        self.out = nn.Linear(w, c)
         for layer in (self.out_modulation, self.out):
             nn.init.zeros_(layer.weight)
             nn.init.zeros_(layer.bias)
@@ -129,7 +135,8 @@ class DiT(nn.Module):
                 token_features: torch.Tensor | None = None) -> torch.Tensor:
         """z_t (B, M, C), t (B,), image tokens (B, P, D), coarse tokens (B, M, C), per-token
         features (B, M, F) → v (B, M, C)."""
-        c = self.time_mlp(timestep_features(t, self.time_dim).to(z_t.dtype))  # (B, W)
+        c = self.time_mlp(timestep_features(t, self.time_dim, scale=self.time_scale
+                                            ).to(z_t.dtype))                  # (B, W)
         x = self.token_in(z_t)                                            # (B, M, W)
         if self.token_feature_in is not None and token_features is not None:
             x = x + self.token_feature_in(token_features)                 # (B, M, W)

@@ -13,7 +13,8 @@ from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.metrics import DEFAULT_METRIC_POINTS, Reference, metric_row, metrics_table, summarise
 from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.refiner.model import Refiner
-from dg3dlab.refiner.ood import SCORE_NAME, OODCalibration, check_score, find_calibration, score_mesh
+from dg3dlab.refiner.ood import (SCORE_NAME, OODCalibration, check_score, resolve_calibration,
+                                 score_mesh)
 from dg3dlab.refiner.sampling import refine_latent
 from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.vae.model import VecSetVAE
@@ -90,15 +91,13 @@ def evaluate_flow(refiner: Refiner, vae: VecSetVAE, data_root, split: str | None
     ``vae_coarse`` row is thus a cross-check against ``evaluate_vae``'s dense VAE(coarse).
     Each coarse mesh also gets the out-of-distribution score ``dg3dlab refine`` would give it
     (:func:`~dg3dlab.refiner.ood.score_mesh` with ``settings``), checked against ``calibration``
-    ("auto": beside ``refiner_checkpoint``, else the shipped one, if made for ``vae``; None: none).
+    (:func:`~dg3dlab.refiner.ood.resolve_calibration`; "auto": beside ``refiner_checkpoint``, else
+    the shipped one, if made for ``vae``; None: none).
     """
     split = None if split == "all" else split
     dataset = PairDataset(data_root, split)
     n = len(dataset) if max_shapes is None else min(max_shapes, len(dataset))
-    if isinstance(calibration, OODCalibration) or calibration is None:
-        cal, note = calibration, "given" if calibration is not None else "none given"
-    else:
-        cal, note = find_calibration(vae, refiner_checkpoint)
+    cal, note = resolve_calibration(vae, calibration, refiner_checkpoint)
     score_name = cal.score if cal is not None else SCORE_NAME
     items = range(n)
     if progress:

@@ -8,7 +8,8 @@ Two paths share one velocity network v_θ(t, z_t, condition):
   coarse tokens reach the network only through cross-attention.
 
 A third row, noise-conditioned diffusion (ε-prediction DDPM sampled with DDIM, on the same schedule
-as the noise augmentation below), lives in :mod:`dg3dlab.refiner.diffusion`.
+as the noise augmentation below), lives in :mod:`dg3dlab.refiner.diffusion`. The refiner uses all
+three through its objectives (:mod:`dg3dlab.refiner.objectives`), one per path.
 
 Noise augmentation (our reading of the paper, docs/design.md §2): noise is added to z0 *before*
 interpolation, as a DDPM forward step of integer level k,
@@ -56,13 +57,13 @@ class NoiseSchedule:
     def augment(self, z0: torch.Tensor, level: torch.Tensor | int,
                 generator: torch.Generator | None = None) -> torch.Tensor:
         """z0 (B, M, C) → sqrt(ᾱ_k)·z0 + sqrt(1 − ᾱ_k)·ε at integer level(s) k (scalar or (B,))."""
-        ab = self._alpha_bar_at(level, z0)                                    # (B or 1, 1, 1)
         eps = randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
-        return ab.sqrt() * z0 + (1 - ab).sqrt() * eps                         # (B, M, C)
+        return self.noised(z0, level, eps)                                    # (B, M, C)
 
     def noised(self, x0: torch.Tensor, level: torch.Tensor | int, eps: torch.Tensor) -> torch.Tensor:
         """The DDPM forward step with a given noise: x0 (B, M, C), integer level(s) k (scalar or
-        (B,)), ε (B, M, C) → x_k = sqrt(ᾱ_k)·x0 + sqrt(1 − ᾱ_k)·ε (the ``diffusion`` path's input)."""
+        (B,)), ε (B, M, C) → x_k = sqrt(ᾱ_k)·x0 + sqrt(1 − ᾱ_k)·ε (the noise augmentation's formula
+        and the ``diffusion`` objective's input)."""
         ab = self._alpha_bar_at(level, x0)                                    # (B or 1, 1, 1)
         return ab.sqrt() * x0 + (1 - ab).sqrt() * eps                         # (B, M, C)
 
@@ -126,7 +127,7 @@ def _integrate(step, velocity: Velocity, z0: torch.Tensor, steps: int, t0: float
         raise ValueError("a sampler needs at least one step")
     times = torch.linspace(t0, t1, steps + 1, dtype=torch.float64)
     states, z = [z0], z0
-    for i in _steps(steps, progress):
+    for i in step_range(steps, progress):
         z = step(velocity, z, float(times[i]), float(times[i + 1] - times[i]))
         states.append(z)
     return Trajectory(torch.stack(states), times.to(z0.dtype))
@@ -165,8 +166,9 @@ def heun(velocity: Velocity, z0: torch.Tensor, steps: int, t0: float = 0.0, t1: 
 SAMPLERS = {"euler": euler, "heun": heun}
 
 
-def _steps(steps: int, progress: bool):
+def step_range(steps: int, progress: bool, desc: str = "flow"):
+    """``range(steps)``, shown as a progress bar named ``desc`` when ``progress`` (every sampler's loop)."""
     if not progress:
         return range(steps)
     from tqdm.auto import tqdm
-    return tqdm(range(steps), desc="flow", unit="step", leave=False)
+    return tqdm(range(steps), desc=desc, unit="step", leave=False)

@@ -1,6 +1,6 @@
-"""The refiner model: :class:`Refiner` (the velocity network, DiT + image encoder, and the flow
-states it moves), the :class:`ImagePrompt` it is conditioned on, and its builders from configs
-(:func:`build_refiner`) or a checkpoint (:func:`build_refiner_from_checkpoint`).
+"""The refiner model: :class:`Refiner` (the network, DiT + image encoder, its objective and the flow
+states it moves), the :class:`ImagePrompt` it is conditioned on, and its one builder from configs
+(:func:`build_refiner`), which also serves checkpoints (:func:`build_refiner_from_checkpoint`).
 
 Variants are the paper's ablations (Table 2), each a flag of
 :class:`~dg3dlab.refiner.config.FlowTrainConfig` (the table of variants is in
@@ -11,36 +11,32 @@ presets; the paper has none): besides cross-attention to the prompt's patch toke
 the image features sampled where its anchor point (the coarse query point it was encoded at)
 projects into the front view, plus a Fourier embedding of that point, added to its input. A
 from-scratch image encoder trained on a few hundred shapes through cross-attention alone learns to
-ignore the image (measured: ``scripts/image_prompt_use.py``); telling each token where it sits in
+ignore the image (measured: ``research/image_prompt_use.py``); telling each token where it sits in
 the picture removes the need to learn that correspondence.
 
 **Anchor transport** (``transport_anchors``, our addition, on in the classroom and smoke presets):
 the local VAE decoder reads each token at its anchor, and z1 was encoded at the *fine* query point
 while a refined latent is decoded at the *coarse* one (matched ``nn``: the nearest coarse point,
 ~0.017 away). Decoding the true z1 at the coarse anchors already costs a quarter of the gain
-(``scripts/anchor_ceiling.py``). With this switch the flow's state carries, per token, three more
+(``research/anchor_ceiling.py``). With this switch the flow's state carries, per token, three more
 channels: the anchor's offset from its coarse query point (0 at t = 0, fine − coarse at t = 1), and
 the refined latent is decoded at the moved anchors (:meth:`Refiner.from_state`).
 
-**Paths** (``path``; what the DiT sees, per token i, besides the time input):
+**Objectives** (``path``): which path the state follows, what the network's output means and
+how it is sampled are the objective's (:mod:`dg3dlab.refiner.objectives`: the data-dependent
+flow of DetailGen3D, the noise-start flow, noise-conditioned diffusion); :attr:`Refiner.objective`
+holds it. An objective that starts from noise also reads the coarse states (B, M, C[+3], anchor
+offsets 0) as M extra cross-attention tokens.
 
-* ``"data"`` (DetailGen3D): the state z_t (between the coarse and the fine latent); no coarse
-  cross-attention (the state *is* the coarse latent at t = 0).
-* ``"noise"`` (the ``cross-attn`` row): the state between pure noise and the fine latent, and the
-  coarse states (B, M, C[+3], anchor offsets 0) as M extra cross-attention tokens.
-* ``"diffusion"`` (the ``diffusion`` row, :mod:`dg3dlab.refiner.diffusion`): x_k, the fine
-  latent noised to DDPM level k, with time input k / 1000, and the coarse states by cross-attention
-  as the ``"noise"`` path; the network predicts ε instead of a velocity. With anchor transport the
-  three offset channels are noised and denoised like the token channels, as on the ``"noise"`` path.
-
-Every path also cross-attends to the prompt's patch tokens (``image``) and, pixel-aligned, adds the
-image features at token i's anchor and a Fourier embedding of that anchor to token i's input; both
-are zeros when the prompt is dropped (condition dropout, the unconditional half of guidance).
+Every objective also cross-attends to the prompt's patch tokens (``image``) and, pixel-aligned,
+adds the image features at token i's anchor and a Fourier embedding of that anchor to token i's
+input; both are zeros when the prompt is dropped (condition dropout, the unconditional half of
+guidance).
 
 **Anchor features** (``anchor_features``, our addition, meant for the noise-start paths): a pure
 noise token carries no hint of which anchor it will be decoded at, while the VAE decoder is local
 (each query reads the tokens whose anchors are nearest). With this switch a Fourier embedding
-(:attr:`Refiner.anchor_frequencies` frequencies, the pixel-aligned one's) of token i's coarse
+(``anchor_frequencies`` frequencies, the pixel-aligned one's) of token i's coarse
 anchor is concatenated to the per-token features, so it reaches token i's input through the same
 linear layer as the pixel-aligned features; unlike those it belongs to no prompt and is never
 dropped. With anchor transport it is the *coarse* anchor (fixed over the path; the moving offset is
@@ -48,7 +44,9 @@ in the state).
 
 Latents are scaled by one number (1 / std of the training z1) so the flow sees unit-scale tokens;
 the scale is stored in the checkpoint. The VAE is not stored: the checkpoint records its weights'
-sha256 and refuses a different VAE.
+sha256 and refuses a different VAE. The stored :class:`DiTConfig` has the VAE's C as
+``latent_channels`` and the anchor offsets as ``extra_state_channels``; checkpoints written before
+that field existed stored C + 3 as ``latent_channels`` and are converted on loading.
 """
 
 from __future__ import annotations
@@ -60,20 +58,15 @@ import torch
 from torch import nn
 
 from dg3dlab.core.checkpoint import load_checkpoint, load_state_strict, weights_digest
-from dg3dlab.core.distributed import randn_local
 from dg3dlab.core.errors import CheckpointError
 from dg3dlab.geometry.render import front_camera
 from dg3dlab.nn.embedding import FourierEmbedding
 from dg3dlab.refiner.config import DIT_PRESETS, DiTConfig, FlowTrainConfig
 from dg3dlab.refiner.dit import DiT
-from dg3dlab.refiner.flow import NoiseSchedule, guided
+from dg3dlab.refiner.flow import guided
 from dg3dlab.refiner.image_encoder import PatchImageEncoder, project_to_image
+from dg3dlab.refiner.objectives import get_objective
 from dg3dlab.vae.model import VecSetVAE
-
-PATHS = ("data", "noise", "diffusion")
-"""The refiner's paths (``FlowTrainConfig.path``); see the module docstring."""
-NOISE_START = ("noise", "diffusion")
-"""The paths that start from pure noise and read the coarse tokens by cross-attention."""
 
 
 @dataclass
@@ -96,35 +89,36 @@ class ImagePrompt:
 
 
 class Refiner(nn.Module):
-    """DiT velocity network + (optional) image encoder + the latent (and anchor-offset) scale.
+    """DiT network + (optional) image encoder + its objective + the latent (and anchor-offset) scale.
 
     The flow's *state* is the scaled latent (B, M, C), or with ``transport_anchors`` the scaled
-    latent and the scaled anchor offsets (B, M, C + 3); :meth:`to_state` / :meth:`from_state`
-    convert. ``dit_config.latent_channels`` is the VAE's C. ``path`` is one of :data:`PATHS`;
-    ``anchor_features`` adds the anchor embedding to every token's input (module docstring)."""
-
-    anchor_frequencies = 4   # Fourier embedding of a token's anchor (pixel-aligned, anchor features)
+    latent and the scaled anchor offsets (B, M, C + 3) (:attr:`state_channels`); :meth:`to_state`
+    / :meth:`from_state` convert. ``dit_config.latent_channels`` is the VAE's C. ``path`` is a key
+    of :data:`~dg3dlab.refiner.objectives.OBJECTIVES` (kept as ``path``; its objective is
+    ``objective``); ``anchor_features`` adds a Fourier embedding (``anchor_frequencies``
+    frequencies) of the anchor to every token's input (module docstring)."""
 
     def __init__(self, dit_config: DiTConfig, image: bool = True, image_size: int = 64,
                  path: str = "data", pixel_aligned: bool = False, transport_anchors: bool = False,
-                 anchor_features: bool = False):
+                 anchor_features: bool = False, anchor_frequencies: int = 4):
         super().__init__()
         self.latent_channels = dit_config.latent_channels
         self.transport_anchors = bool(transport_anchors)
-        if path not in PATHS:
-            raise ValueError(f"path must be one of {', '.join(map(repr, PATHS))}, got {path!r}")
+        self.objective = get_objective(path)
+        self.path = self.objective.name
         self.pixel_aligned = bool(pixel_aligned and image)
         self.anchor_features = bool(anchor_features)
+        self.anchor_frequencies = int(anchor_frequencies)
         self.anchor_embedding = FourierEmbedding(self.anchor_frequencies)
         image_encoder = PatchImageEncoder(dit_config.image_dim, image_size) if image else None
         self.prompt_feature_dim = (image_encoder.pixel_dim + self.anchor_embedding.out_dim
                                    if self.pixel_aligned else 0)   # per-token prompt features
         token_dim = self.prompt_feature_dim + self.anchor_embedding.out_dim * self.anchor_features
         dit_config = replace(dit_config, image_dim=dit_config.image_dim if image else 0,
-                             coarse_condition=path in NOISE_START, token_feature_dim=token_dim,
-                             latent_channels=self.latent_channels + 3 * self.transport_anchors)
-        self.path = path
-        self.dit = DiT(dit_config)
+                             coarse_condition=self.objective.starts_from_noise,
+                             token_feature_dim=token_dim,
+                             extra_state_channels=3 * self.transport_anchors)
+        self.dit = DiT(dit_config, time_scale=self.objective.schedule.n_levels)
         self.image_encoder = image_encoder
         self.camera = front_camera()   # the prompt's camera (dg3dlab.data.pairs.front_image)
         self.register_buffer("latent_scale", torch.ones(()))
@@ -151,6 +145,11 @@ class Refiner(nn.Module):
         return z, anchors.to(state.dtype) + state[..., c:] / self.anchor_scale     # (B, M, 3)
 
     @property
+    def state_channels(self) -> int:
+        """Channels of the flow state: C, + 3 anchor-offset channels with ``transport_anchors``."""
+        return self.dit.config.state_channels
+
+    @property
     def uses_image(self) -> bool:
         """True if the refiner has an image encoder, i.e. is conditioned on a prompt image."""
         return self.image_encoder is not None
@@ -173,18 +172,19 @@ class Refiner(nn.Module):
                            self.anchor_embedding(anchors)], dim=-1)                # (B, M, F)
         return ImagePrompt(tokens, pixel)
 
-    def velocity(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
-                 coarse: torch.Tensor | None, guidance: float = 1.0,
-                 anchors: torch.Tensor | None = None) -> torch.Tensor:
+    def predict(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
+                coarse: torch.Tensor | None, guidance: float = 1.0,
+                anchors: torch.Tensor | None = None) -> torch.Tensor:
         """The network's output on flow states (B, M, C[+3]) (:meth:`to_state`), t (B,) →
-        (B, M, C[+3]): the velocity v(z, t), or on the ``"diffusion"`` path the noise ε̂(x_k, k)
-        (t = k / 1000). ``guidance`` ≠ 1 applies classifier-free guidance (to v or ε̂).
-        ``prompt``: from :meth:`encode_images` (a bare (B, P, D) tensor is read as patch tokens);
-        ``coarse``: the coarse states (B, M, C[+3]), read by the noise-start paths only;
-        ``anchors``: the tokens' coarse anchor points (B, M, 3), read with ``anchor_features`` only."""
+        (B, M, C[+3]), meaning what ``objective.output`` says: the velocity v(z, t) ("velocity"),
+        or the noise ε̂(x_k, k) ("noise", t = k / n_levels). ``guidance`` ≠ 1 applies
+        classifier-free guidance (to v or ε̂). ``prompt``: from :meth:`encode_images` (a bare
+        (B, P, D) tensor is read as patch tokens); ``coarse``: the coarse states (B, M, C[+3]),
+        read by the objectives that start from noise only; ``anchors``: the tokens' coarse anchor
+        points (B, M, 3), read with ``anchor_features`` only."""
         if isinstance(prompt, torch.Tensor):
             prompt = ImagePrompt(prompt)
-        coarse_tokens = coarse if self.path in NOISE_START else None
+        coarse_tokens = coarse if self.objective.starts_from_noise else None
         anchor = self._anchor_features(anchors, z)                                # (B, M, A) or None
 
         def dit(p: ImagePrompt | None) -> torch.Tensor:
@@ -198,6 +198,13 @@ class Refiner(nn.Module):
         if guidance != 1.0 and prompt is not None:
             v = guided(v, dit(prompt.unconditional()), guidance)                   # (B, M, C)
         return v
+
+    def velocity(self, z: torch.Tensor, t: torch.Tensor, prompt: ImagePrompt | torch.Tensor | None,
+                 coarse: torch.Tensor | None, guidance: float = 1.0,
+                 anchors: torch.Tensor | None = None) -> torch.Tensor:
+        """:meth:`predict` under the flows' name for it (B, M, C[+3]); on an objective whose
+        ``output`` is "noise" (``"diffusion"``) it is the predicted noise ε̂, not a velocity."""
+        return self.predict(z, t, prompt, coarse, guidance, anchors)
 
     def _anchor_features(self, anchors: torch.Tensor | None, z: torch.Tensor
                          ) -> torch.Tensor | None:
@@ -224,28 +231,35 @@ class Refiner(nn.Module):
         return torch.cat([pixel.to(anchor.dtype), anchor], dim=-1)                 # (B, M, F + A)
 
     def source(self, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
-               generator: torch.Generator | None = None,
-               schedule: NoiseSchedule = NoiseSchedule()) -> torch.Tensor:
-        """Where sampling starts, on flow states: the (noise-augmented) coarse latent, or pure
-        noise N(0, I) on every state channel for the noise-start paths ("noise", "diffusion"),
-        which ignore ``noise_level``."""
-        if self.path in NOISE_START:
-            return randn_local(z0.shape, generator=generator, device=z0.device, dtype=z0.dtype)
-        level = torch.as_tensor(noise_level)
-        if level.numel() == 1 and int(level) == 0:
-            return z0
-        return schedule.augment(z0, level, generator)
+               generator: torch.Generator | None = None) -> torch.Tensor:
+        """Where sampling starts, on flow states (B, M, C[+3]) (:meth:`Objective.source`): the
+        coarse states z0 noise-augmented to ``noise_level`` (0: as they are), or pure noise
+        N(0, I) on every state channel for an objective that starts from noise (which ignores
+        ``noise_level``)."""
+        return self.objective.source(self, z0, noise_level, generator)             # (B, M, C)
 
 
-def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig, latent_channels: int,
-                  n_tokens: int) -> Refiner:
-    """An untrained :class:`Refiner` with ``cfg``'s switches; its DiT from a preset name or a
-    :class:`DiTConfig`, sized to the VAE's ``latent_channels`` (C) and ``n_tokens`` (M)."""
+def build_refiner(dit_preset: str | DiTConfig, cfg: FlowTrainConfig,
+                  latent_channels: int | None = None, n_tokens: int | None = None) -> Refiner:
+    """An untrained :class:`Refiner` with ``cfg``'s switches (the one place they reach the model,
+    for training and for loading); its DiT from a preset name or a :class:`DiTConfig`, sized to
+    the VAE's ``latent_channels`` (C) and ``n_tokens`` (M) (None: the config's own)."""
     dit_config = DIT_PRESETS[dit_preset] if isinstance(dit_preset, str) else dit_preset
-    dit_config = replace(dit_config, latent_channels=latent_channels, n_tokens=n_tokens)
+    sizes = {"latent_channels": latent_channels, "n_tokens": n_tokens}
+    dit_config = replace(dit_config, **{k: v for k, v in sizes.items() if v is not None})
     return Refiner(dit_config, image=cfg.image, image_size=cfg.image_size, path=cfg.path,
                    pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors,
-                   anchor_features=cfg.anchor_features)
+                   anchor_features=cfg.anchor_features, anchor_frequencies=cfg.anchor_frequencies)
+
+
+def stored_dit_config(stored: dict, cfg: FlowTrainConfig) -> DiTConfig:
+    """A checkpoint's ``dit_config`` dict → :class:`DiTConfig` with the VAE's C as
+    ``latent_channels``. Checkpoints written before ``extra_state_channels`` existed stored the
+    state width there (C + 3 with ``cfg.transport_anchors``): the anchor channels are taken off."""
+    if "extra_state_channels" not in stored:
+        stored = {**stored, "latent_channels": stored["latent_channels"]
+                  - 3 * cfg.transport_anchors}
+    return DiTConfig(**stored)
 
 
 def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None,
@@ -255,16 +269,12 @@ def build_refiner_from_checkpoint(path: str | Path, vae: VecSetVAE | None = None
                               required=("train_config", "dit_config", "vae_sha256"))
     try:
         cfg = FlowTrainConfig(**payload["train_config"])
-        dit_config = DiTConfig(**payload["dit_config"])
+        dit_config = stored_dit_config(payload["dit_config"], cfg)
     except TypeError as exc:
         raise CheckpointError(f"{path}: config does not fit this version ({exc})") from None
     if vae is not None and weights_digest(vae) != payload["vae_sha256"]:
         raise CheckpointError(f"{path}: this refiner was trained on another VAE "
                               f"(sha256 {payload['vae_sha256'][:12]}…, given {weights_digest(vae)[:12]}…)")
-    model = Refiner(replace(dit_config, latent_channels=dit_config.latent_channels
-                            - 3 * cfg.transport_anchors),
-                    image=cfg.image, image_size=cfg.image_size, path=cfg.path,
-                    pixel_aligned=cfg.pixel_aligned, transport_anchors=cfg.transport_anchors,
-                    anchor_features=cfg.anchor_features).to(device)
+    model = build_refiner(dit_config, cfg).to(device)
     load_state_strict(model, payload["model"], path)
     return model.eval(), payload

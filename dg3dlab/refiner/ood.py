@@ -13,11 +13,11 @@ The query needs no marching cubes: a fraction of a second on a CPU.
 user's path (normalise, sample, encode, score: :func:`score_mesh`), and a threshold at a fixed
 percentile of them (the 99th). It is a small JSON file beside the refiner checkpoint
 (``<refiner>.ood.json``: :func:`calibration_path`), keyed by the VAE's weights digest, since the
-score reads the VAE only, and it names its score. ``scripts/ood_calibration.py`` writes it and
-measures, on held-out pairs and on meshes from outside the families, how well each candidate score
-predicts a refinement that makes the shape worse (``results/ood/README.md``): the VAE's own
-reconstruction error does; the refiner's velocity and the latent's distance to training latents
-do not.
+score reads the VAE only, and it names its score. ``dg3dlab calibrate-ood``
+(:mod:`dg3dlab.experiments.ood_calibration`) writes it and measures, on held-out pairs and on meshes
+from outside the families, how well each candidate score predicts a refinement that makes the shape
+worse (``results/ood/README.md``): the VAE's own reconstruction error does; the refiner's velocity
+and the latent's distance to training latents do not.
 """
 
 from __future__ import annotations
@@ -267,3 +267,22 @@ def auroc(scores, labels) -> float:
     greater = (pos[:, None] > neg[None, :]).sum()
     ties = (pos[:, None] == neg[None, :]).sum()
     return float((greater + 0.5 * ties) / (len(pos) * len(neg)))
+
+
+def resolve_calibration(vae: VecSetVAE, calibration="auto", refiner_checkpoint=None
+                        ) -> tuple[OODCalibration | None, str]:
+    """The calibration to check an input against → (calibration or None, where it came from or
+    why there is none). ``calibration``: "auto" (beside ``refiner_checkpoint`` if given, else the
+    shipped one, if made for ``vae``: :func:`find_calibration`), an :class:`OODCalibration`, a
+    ``.ood.json`` file, a refiner checkpoint (the calibration beside it, else the shipped one), or
+    None (no threshold)."""
+    if calibration is None:
+        return None, "none given"
+    if isinstance(calibration, OODCalibration):
+        return calibration, "given"
+    if isinstance(calibration, str) and calibration == "auto":
+        return find_calibration(vae, refiner_checkpoint)
+    path = Path(calibration)
+    if path.name.endswith(CALIBRATION_SUFFIX):
+        return load_calibration(path, vae)
+    return find_calibration(vae, path)

@@ -6,7 +6,9 @@ same point with the bumps smoothed away (the point on the smooth curve at the sa
 little noise). The data-dependent flow learns v(x_t, t) with x_t = (1 − t)·x0 + t·x1 from these
 pairs; the noise flow learns the same from x0 ~ N(0, I) with no pairing. Paths of the first are
 short and nearly straight — one or two Euler steps get close — while the second must turn noise
-into the curve and needs many steps. Everything uses :mod:`dg3dlab.refiner.flow`.
+into the curve and needs many steps. Everything uses :mod:`dg3dlab.refiner.flow`; the two paths
+are the refiner's two flow objectives (:mod:`dg3dlab.refiner.objectives`), whose
+``starts_from_noise`` picks the toy's starting points too.
 """
 
 from __future__ import annotations
@@ -21,6 +23,10 @@ from torch import nn
 from dg3dlab.core.hardware import torch_threads
 from dg3dlab.nn.embedding import FourierEmbedding
 from dg3dlab.refiner.flow import Trajectory, euler, flow_matching_loss, interpolate
+from dg3dlab.refiner.objectives import OBJECTIVES
+
+TOY_PATHS = tuple(name for name, o in OBJECTIVES.items() if o.output == "velocity")
+"""The toy's paths: the refiner's flow objectives ("data": coarse → fine, "noise": noise → fine)."""
 
 
 @dataclass(frozen=True)
@@ -77,14 +83,19 @@ class ToyVelocity(nn.Module):
 class ToyRun:
     """A trained toy flow: its path, its network and the training loss of every step."""
 
-    path: str                 # "data" (coarse → fine) or "noise" (noise → fine)
+    path: str                 # "data" (coarse → fine) or "noise" (noise → fine): TOY_PATHS
     model: ToyVelocity
     losses: list = field(default_factory=list)
+
+    @property
+    def starts_from_noise(self) -> bool:
+        """True on the noise path (its objective starts from N(0, I)), False on the data path."""
+        return OBJECTIVES[self.path].starts_from_noise
 
     def source(self, coarse: np.ndarray, seed: int = 0) -> torch.Tensor:
         """Where sampling starts, (B, 2): the coarse points (data path), or N(0, I) noise of the
         same shape drawn from ``seed`` (noise path)."""
-        if self.path == "data":
+        if not self.starts_from_noise:
             return torch.from_numpy(coarse)
         g = torch.Generator().manual_seed(seed)
         return torch.randn(coarse.shape, generator=g)
@@ -100,9 +111,10 @@ class ToyRun:
 
 
 def train_toy(path: str, cfg: ToyConfig = ToyConfig(), progress: bool = False) -> ToyRun:
-    """Train the toy flow of ``path`` ("data" or "noise"); deterministic for a given seed."""
-    if path not in ("data", "noise"):
-        raise ValueError("path must be 'data' or 'noise'")
+    """Train the toy flow of ``path`` ("data" or "noise", :data:`TOY_PATHS`); deterministic for a
+    given seed."""
+    if path not in TOY_PATHS:
+        raise ValueError(f"path must be {' or '.join(map(repr, TOY_PATHS))}, got {path!r}")
     with torch_threads(1):   # far too small a model to split over cores (dg3dlab.core.hardware)
         return _train_toy(path, cfg, progress)
 
@@ -122,7 +134,8 @@ def _train_toy(path: str, cfg: ToyConfig, progress: bool) -> ToyRun:
         coarse, fine = sample_pairs(cfg.batch_size, cfg, rng)
         if cfg.shuffle_pairs:   # the coupling is lost, not the data: both sets stay the same
             fine = fine[rng.permutation(len(fine))]
-        x0 = torch.from_numpy(coarse) if path == "data" else torch.randn(coarse.shape, generator=g)
+        x0 = (torch.randn(coarse.shape, generator=g) if run.starts_from_noise
+              else torch.from_numpy(coarse))
         t = torch.rand(cfg.batch_size, generator=g)
         xt, target = interpolate(x0, torch.from_numpy(fine), t)
         loss = flow_matching_loss(model(xt, t), target)

@@ -1,8 +1,8 @@
-"""Training the refiner's flow on latent pairs (:func:`train_flow`): a rectified-flow loss on
-(z0, z1) pairs with noise augmentation and condition dropout (:func:`flow_loss`; the ``diffusion``
-path's ε-prediction loss, :func:`diffusion_loss`), the unit-scale
-latent and anchor scales (:func:`set_scales`), the latent-space held-out numbers of each periodic
-evaluation (:func:`latent_eval`), on the shared loop of :mod:`dg3dlab.core.training`.
+"""Training the refiner on latent pairs (:func:`train_flow`): its objective's loss on (z0, z1)
+pairs (:func:`flow_loss`: the rectified-flow loss with noise augmentation and condition dropout,
+or the ``diffusion`` objective's ε-prediction loss; :mod:`dg3dlab.refiner.objectives`), the
+unit-scale latent and anchor scales (:func:`set_scales`), the latent-space held-out numbers of each
+periodic evaluation (:func:`latent_eval`), on the shared loop of :mod:`dg3dlab.core.training`.
 """
 
 from __future__ import annotations
@@ -14,12 +14,9 @@ import numpy as np
 import torch
 
 from dg3dlab.core.checkpoint import weights_digest
-from dg3dlab.core.distributed import (global_size, is_main_process, keep_local, main_process_first,
-                                      randn_local)
+from dg3dlab.core.distributed import is_main_process, keep_local, main_process_first
 from dg3dlab.core.training import TrainingRun, TrainResult
 from dg3dlab.refiner.config import DiTConfig, FlowTrainConfig
-from dg3dlab.refiner.diffusion import SCHEDULE, diffusion_time, noise_prediction_loss
-from dg3dlab.refiner.flow import NoiseSchedule, flow_matching_loss, interpolate
 from dg3dlab.refiner.latents import LatentPairs, encode_pairs
 from dg3dlab.refiner.model import Refiner, build_refiner
 from dg3dlab.refiner.sampling import sample_latents
@@ -39,49 +36,11 @@ def _batch(lp: LatentPairs, idx: np.ndarray, model: Refiner, device) -> dict[str
                 "images": tensor(lp.images), "anchors": anchors}
 
 
-def _prompt(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
-            rng: np.random.Generator, b: int):
-    """The batch's prompt with condition dropout drawn from ``rng`` for the global batch ``b``."""
-    prompt = model.encode_images(batch["images"], batch.get("anchors"))         # or None
-    if prompt is not None and cfg.cond_dropout:
-        keep = torch.from_numpy(keep_local(rng.random(b)) >= cfg.cond_dropout).to(batch["z0"].device)
-        prompt = prompt.masked(keep)                                             # zeros = unconditional
-    return prompt
-
-
 def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
               rng: np.random.Generator, gen: torch.Generator) -> torch.Tensor:
-    """One rectified-flow loss: draw t, noise level and condition dropout from ``rng``/``gen``.
-    A ``diffusion`` refiner gets its DDPM loss instead (:func:`diffusion_loss`)."""
-    if model.path == "diffusion":
-        return diffusion_loss(model, batch, cfg, rng, gen)
-    z0, z1 = batch["z0"], batch["z1"]                                             # (B, M, C)
-    b = global_size(z0.shape[0])   # draws are made for the global batch (see dg3dlab.core.distributed)
-    level = (torch.from_numpy(keep_local(rng.integers(0, cfg.noise_aug_max + 1, b)))
-             if cfg.noise_aug_max else 0)                                        # (B,)
-    src = model.source(z0, level, gen)                                           # (B, M, C)
-    t = torch.from_numpy(keep_local(rng.random(b))).to(z0.device, z0.dtype)      # (B,)
-    z_t, target = interpolate(src, z1, t)                                        # (B, M, C) × 2
-    prompt = _prompt(model, batch, cfg, rng, b)
-    v = model.velocity(z_t, t, prompt, z0, anchors=batch.get("anchors"))         # (B, M, C)
-    return flow_matching_loss(v, target)
-
-
-def diffusion_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
-                   rng: np.random.Generator, gen: torch.Generator,
-                   schedule: NoiseSchedule = SCHEDULE) -> torch.Tensor:
-    """One ε-prediction DDPM loss (:mod:`dg3dlab.refiner.diffusion`): integer k ~ U{0..T−1}
-    and condition dropout from ``rng``, ε from ``gen``; x_k = sqrt(ᾱ_k)·z1 + sqrt(1 − ᾱ_k)·ε,
-    loss ‖ε_θ(x_k, k / T, prompt, coarse z0) − ε‖² (T = 1000; ``noise_aug_max`` is not used)."""
-    z0, z1 = batch["z0"], batch["z1"]                                             # (B, M, C)
-    b = global_size(z0.shape[0])
-    level = torch.from_numpy(keep_local(rng.integers(0, schedule.n_levels, b))).to(z0.device)  # (B,)
-    eps = randn_local(z1.shape, generator=gen, device=z1.device, dtype=z1.dtype)  # (B, M, C)
-    x_k = schedule.noised(z1, level, eps)                                        # (B, M, C)
-    t = diffusion_time(level, schedule, z1.dtype)                                # (B,)
-    prompt = _prompt(model, batch, cfg, rng, b)
-    eps_pred = model.velocity(x_k, t, prompt, z0, anchors=batch.get("anchors"))  # (B, M, C)
-    return noise_prediction_loss(eps_pred, eps)
+    """One training loss of ``model``'s objective (:meth:`Objective.loss`): the rectified-flow
+    loss of the flows, the ε-prediction loss of ``diffusion``; every draw from ``rng``/``gen``."""
+    return model.objective.loss(model, batch, cfg, rng, gen)
 
 
 @torch.no_grad()
