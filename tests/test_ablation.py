@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from dg3dlab.experiments.ablation import ABLATION_PRESETS, PAPER_FID, ROWS, run_ablation
+from dg3dlab.core.errors import UsageError
+from dg3dlab.experiments.ablation import (ABLATION_PRESETS, PAPER_FID, ROWS, check_rows, known_rows,
+                                          run_ablation)
+from dg3dlab.experiments.report import markdown_table, summarise_ablation
 from dg3dlab.vae.autoencoding import decode_mesh, encode_surface
 from dg3dlab.cli import main
 from dg3dlab.data.pairs import PairDataset
@@ -83,6 +86,37 @@ def test_coarse_and_untrained_rows_match_direct_computation(smoke_suite):
 def test_bad_rows_give_one_line_error(smoke_suite, capsys):
     assert main(["ablate", "--preset", "smoke", "--out", str(smoke_suite), "--rows", "full,nope"]) == 2
     assert "unknown rows nope" in capsys.readouterr().err
+
+
+def test_check_rows_keeps_known_rows_and_names_the_unknown_ones():
+    assert check_rows(("full", "coarse")) == ["full", "coarse"]
+    with pytest.raises(ValueError) as err:
+        check_rows(["full", "nope", "nix"])
+    assert isinstance(err.value, UsageError)   # the command line's one-line error, exit 2
+    message = str(err.value)
+    assert message.startswith("unknown rows nope, nix; choose from coarse, ")
+    assert all(row in message for row in known_rows()) and "dg3dlab.refiner.config.VARIANTS" in message
+
+
+def _result(cd: float, train_seconds: float) -> dict:
+    """A one-seed result with every metric at ``cd`` on two shapes and a curve when it trained."""
+    shape = {k: cd for k in KEYS}
+    metrics = {**{k: cd for k in KEYS}, "fd": 10 * cd, "failures": 0, "per_shape": [shape, shape]}
+    curve = [{"step": 0, "chamfer_l1": 0.02}, {"step": 5, "chamfer_l1": cd}] if train_seconds else []
+    return {"metrics": metrics, "curve": curve, "train_seconds": train_seconds, "seconds": 1.0,
+            "curve_coarse_chamfer_l1": 0.015}
+
+
+def test_the_markdown_table_leaves_an_untrained_rows_seconds_empty():
+    results = {("coarse", 0): _result(0.015, 0.0), ("full", 0): _result(0.01, 12.5)}
+    identity = {"config": asdict(CFG), "vae_sha256": "ab", "data": {}, "features": "FD-HOG"}
+    summary = summarise_ablation(results, ["coarse", "full"], [0], CFG, identity, "smoke")
+    assert summary["rows"][1]["steps_to_target"] == [5]   # 0.01 ≤ (1 − 0.1) · 0.015 first at step 5
+    lines = markdown_table(summary).splitlines()
+    others = lines[lines.index("") + 1:]
+    assert others[2].startswith("| `coarse` | ") and others[2].endswith(" | |")
+    assert others[3].startswith("| `full` | ") and others[3].endswith(" | 12.5 |")
+    assert lines[3].endswith(" | 19.32 | 5 |") and "(coarse improved by 10%)" in lines[-1]
 
 
 def test_interrupted_suite_resumes_to_the_same_table(smoke_pairs, smoke_vae, tmp_path):

@@ -7,8 +7,8 @@ from dg3dlab.core.errors import CheckpointError
 from dg3dlab.experiments.frechet import (FDResult, HOGFeatures, MultiViewFeatures,
                                          feature_extractor, frechet_distance,
                                          frechet_distance_of_features, gaussian_of,
-                                         kernel_inception_distance, kid_label_of, multiview_fd,
-                                         multiview_kid, render_views)
+                                         kernel_inception_distance, kid_label_of, load_features,
+                                         multiview_fd, multiview_kid, render_views, save_features)
 from dg3dlab.experiments.inception import InceptionV3Features, load_inception
 
 
@@ -156,3 +156,12 @@ def test_multiview_kid_beside_the_multiview_fd():
     one = multiview_fd(a.subset([0]), b)
     assert one.kid is None and one.per_view
     assert a.subset([2, 2]).features.shape == (4, 2, 16) and a.n_shapes == 10
+
+
+def test_saved_features_load_back_as_float32_with_their_label(tmp_path):
+    features = MultiViewFeatures(np.random.default_rng(0).normal(size=(3, 5, 7)), "FD-HOG")
+    save_features(tmp_path / "f.npz", features)
+    back = load_features(tmp_path / "f.npz")
+    assert back.label == "FD-HOG" and back.features.dtype == np.float32
+    assert np.array_equal(back.features, features.features.astype(np.float32))
+    assert load_features(tmp_path / "absent.npz") is None

@@ -29,10 +29,7 @@ runs row × seed jobs in that many processes, the CPU's threads split between th
 
 from __future__ import annotations
 
-import ast
 import copy
-import functools
-import hashlib
 import json
 import os
 import time
@@ -40,20 +37,23 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Sequence
 
-import numpy as np
 import torch
 
-from dg3dlab.core.atomic import atomic_path, atomic_write_text
+from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.core.errors import CheckpointError, UsageError
-from dg3dlab.experiments.frechet import MultiViewFeatures, feature_extractor
+from dg3dlab.experiments.digest import code_digest as code_digest  # re-exported beside code_version
+from dg3dlab.experiments.digest import code_version
+from dg3dlab.experiments.frechet import feature_extractor, save_features
 from dg3dlab.experiments.heldout import HeldOutSet, refined_mesh
 from dg3dlab.experiments.report import PAPER_FID as PAPER_FID  # re-exported: the paper's column
 from dg3dlab.experiments.report import write_report
 from dg3dlab.refiner.config import DIT_PRESETS, FLOW_TRAIN_PRESETS, VARIANTS, variant_config
 from dg3dlab.refiner.latents import encode_pairs
 from dg3dlab.refiner.model import Refiner, build_refiner, build_refiner_from_checkpoint
+from dg3dlab.refiner.objectives import get_objective
 from dg3dlab.refiner.train import set_scales, train_flow
 from dg3dlab.vae.model import VecSetVAE
 
@@ -69,10 +69,23 @@ def known_rows() -> tuple[str, ...]:
     return ROWS + tuple(v for v in VARIANTS if v not in ROWS)
 
 
+class UnknownRowError(UsageError, ValueError):
+    """A row name that is neither a default row nor a variant (:func:`check_rows`)."""
+
+
+def check_rows(rows: Sequence[str]) -> list[str]:
+    """``rows`` as a list, when every name is a row a suite can run (:func:`known_rows`); else an
+    :class:`UnknownRowError` naming the unknown rows, the known ones and where a new row goes."""
+    known = known_rows()
+    unknown = [r for r in rows if r not in known]
+    if unknown:
+        raise UnknownRowError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)} "
+                              "or add one to dg3dlab.refiner.config.VARIANTS")
+    return list(rows)
+
+
 #: protocol → the decoder the VAE must have
 PROTOCOLS = {"paper": "global", "local": "local"}
-#: rows whose flow starts from noise: under ``local`` they also see each token's anchor
-NOISE_START_PATHS = ("noise", "diffusion")
 
 
 @dataclass(frozen=True)
@@ -157,9 +170,9 @@ def _row_flow_config(cfg: AblationConfig, row: str, seed: int):
     elif cfg.protocol == "local":
         base = replace(base, transport_anchors=True)
     row_cfg = variant_config(base, "full" if row == "no-train" else row)
-    if cfg.protocol and hasattr(row_cfg, "anchor_features"):
+    if cfg.protocol:   # under ``local`` a row whose flow starts from noise also sees each token's anchor
         row_cfg = replace(row_cfg, anchor_features=cfg.protocol == "local"
-                          and row_cfg.path in NOISE_START_PATHS)
+                          and get_objective(row_cfg.path).starts_from_noise)
     return row_cfg
 
 
@@ -213,22 +226,6 @@ def run_row(row: str, seed: int, cfg: AblationConfig, vae: VecSetVAE, data_root,
             **extra}
 
 
-def save_features(path: Path, features) -> None:
-    """A row's multi-view render features (views × shapes × dims, float32) as an .npz, atomically."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, features=np.asarray(features.features, np.float32),
-                                label=np.array(features.label))
-
-
-def load_features(path: Path):
-    """The :class:`MultiViewFeatures` :func:`save_features` wrote, or None if absent."""
-    if not path.exists():
-        return None
-    with np.load(path) as data:
-        return MultiViewFeatures(data["features"], str(data["label"]))
-
-
 def untrained_refiner(cfg: AblationConfig, fcfg, vae: VecSetVAE, data_root, device: str,
                       progress: bool) -> Refiner:
     """The network :func:`train_flow` starts from for ``fcfg`` (same seed, same latent scale)."""
@@ -256,39 +253,6 @@ def _train_row(row, fcfg, cfg, vae, data_root, held, folder, device, progress) -
 
 
 # ------------------------------------------------------------------ the suite
-
-# The modules whose code decides a row's numbers: a change to any (docstrings and comments
-# aside) makes every stored row stale.
-_CODE = ("refiner/config.py", "refiner/dit.py", "refiner/flow.py", "refiner/image_encoder.py",
-         "refiner/latents.py", "refiner/matching.py", "refiner/model.py", "refiner/sampling.py",
-         "refiner/train.py", "refiner/diffusion.py", "vae/autoencoding.py", "vae/model.py",
-         "nn/attention.py", "nn/embedding.py", "geometry/grid.py", "geometry/render.py",
-         "geometry/sampling.py", "geometry/sdf.py", "metrics.py", "core/training.py",
-         "experiments/ablation.py", "experiments/heldout.py", "experiments/frechet.py")
-
-
-def code_digest(sources: dict[str, str]) -> str:
-    """A digest of Python sources {name: text}: their syntax trees with every docstring dropped
-    (comments never reach the tree), so prose edits keep the digest and code edits change it."""
-    h = hashlib.sha256()
-    for name in sorted(sources):
-        tree = ast.parse(sources[name])
-        for node in ast.walk(tree):
-            body = getattr(node, "body", None)
-            if isinstance(body, list) and body and isinstance(body[0], ast.Expr) \
-                    and isinstance(getattr(body[0], "value", None), ast.Constant) \
-                    and isinstance(body[0].value.value, str):
-                node.body = body[1:] or [ast.Pass()]
-        h.update(name.encode() + ast.dump(tree).encode())
-    return h.hexdigest()[:16]
-
-
-@functools.lru_cache(maxsize=None)
-def code_version() -> str:
-    """:func:`code_digest` of the code that computes a row (:data:`_CODE`)."""
-    root = Path(__file__).resolve().parents[1]
-    return code_digest({name: (root / name).read_text() for name in _CODE if (root / name).exists()})
-
 
 def _folder_digest(root) -> dict:
     """Where pairs come from, as a row's numbers depend on it: the folder, its seed and config."""
@@ -347,11 +311,7 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     each new result — e.g. to stop a run half-way in a test.
     """
     # A row of one's own: add it to dg3dlab.refiner.config.VARIANTS (a dict of FlowTrainConfig fields).
-    known = known_rows()
-    unknown = [r for r in rows if r not in known]
-    if unknown:
-        raise ValueError(f"unknown rows {', '.join(unknown)}; choose from {', '.join(known)} "
-                         "or add one to dg3dlab.refiner.config.VARIANTS")
+    rows = check_rows(rows)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     extractor = feature_extractor(features, inception, device)
@@ -360,14 +320,8 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
     identity = _identity(cfg, vae, data_root, extractor.label, eval_data, eval_split)
     results = {(r, s): _stored(out, r, s, row_identity(identity, cfg, r), progress)
                for r in rows for s in seeds}
-    # Trained rows first: the long jobs start early and the pool ends evenly.
-    todo = sorted(((r, s) for (r, s), res in results.items() if res is None
-                   and not (r in SEED_FREE_ROWS and s != seeds[0])),
-                  key=lambda item: item[0] in SEED_FREE_ROWS)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=len(results), initial=len(results) - len(todo), desc="ablate", unit="run")
+    todo = _todo(results, seeds)
+    bar = _progress_bar(len(results), len(results) - len(todo)) if progress else None
 
     def finished(row, seed, result):
         results[(row, seed)] = result
@@ -377,44 +331,83 @@ def run_ablation(out, vae: VecSetVAE, data_root, cfg: AblationConfig, seeds: lis
             on_result(row, seed)
 
     job = dict(cfg=cfg, data_root=str(data_root), out=str(out), identity=identity, device=device)
-    evaluation = dict(eval_data=None if eval_data is None else str(eval_data), eval_split=eval_split)
     if workers <= 1 or len(todo) <= 1:
         held = HeldOutSet(data_root, cfg, extractor, eval_data, eval_split) if todo else None
-        for row, seed in todo:
-            if bar is not None:
-                bar.set_postfix_str(f"{row} seed {seed}")
-            finished(row, seed, _run_and_store(row, seed, vae, held, progress=progress, **job))
+        _run_here(todo, vae, held, job, finished, bar, progress)
     else:
-        # Every latent cache a job reads, made here first: two processes must not build one twice.
-        # (train_flow's held-out set is its first eval_shapes pairs: that cache, not the whole split.)
-        configs = {c.strategy: c for c in (_row_flow_config(cfg, r, 0) for r, _ in todo if r != "coarse")}
-        for fcfg in configs.values():
-            encode_pairs(vae, data_root, "train", fcfg.strategy, seed=fcfg.match_seed, progress=progress)
-            encode_pairs(vae, data_root, "heldout", fcfg.strategy, seed=fcfg.match_seed,
-                         max_pairs=fcfg.eval_shapes, progress=progress)
-        threads = max(1, torch.get_num_threads() // workers)
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
-                                 initargs=(copy.deepcopy(vae).cpu(), features, inception, threads)) as pool:
-            futures = {pool.submit(_worker_job, row, seed, **job, **evaluation): (row, seed) for row, seed in todo}
-            try:
-                for fut in as_completed(futures):
-                    finished(*futures[fut], fut.result())
-            except BaseException:
-                # A failed job (or Ctrl-C): start nothing new; finished results are on disk.
-                for fut in futures:
-                    fut.cancel()
-                raise
-    for row in SEED_FREE_ROWS:            # the other seeds: the first seed's result, relabelled
-        first = results.get((row, seeds[0]))
-        for seed in seeds[1:]:
-            if first is not None and results[(row, seed)] is None:
-                results[(row, seed)] = {**first, "seed": seed, "reused_from_seed": seeds[0]}
-                atomic_write_text(out / "runs" / f"{row}-s{seed}" / "result.json",
-                                  json.dumps(results[(row, seed)], indent=1))
-                finished(row, seed, results[(row, seed)])
+        _make_latent_caches(cfg, vae, data_root, [r for r, _ in todo], progress)
+        evaluation = dict(eval_data=None if eval_data is None else str(eval_data), eval_split=eval_split)
+        _run_in_processes(todo, workers, (copy.deepcopy(vae).cpu(), features, inception),
+                          {**job, **evaluation}, finished)
+    _reuse_seed_free_rows(results, seeds, out, finished)
     if bar is not None:
         bar.close()
     return write_report(out, results, rows, seeds, cfg, identity, preset)
+
+
+def _progress_bar(total: int, done: int):
+    """A tqdm bar over the suite's ``total`` row × seed results, ``done`` of them already stored."""
+    from tqdm.auto import tqdm
+    return tqdm(total=total, initial=done, desc="ablate", unit="run")
+
+
+def _todo(results: dict, seeds: list[int]) -> list[tuple[str, int]]:
+    """The (row, seed) pairs to run: those without a stored result, a seed-free row's first seed
+    only; trained rows first, so that the long jobs start early and a pool ends evenly."""
+    return sorted(((r, s) for (r, s), res in results.items() if res is None
+                   and not (r in SEED_FREE_ROWS and s != seeds[0])),
+                  key=lambda item: item[0] in SEED_FREE_ROWS)
+
+
+def _make_latent_caches(cfg: AblationConfig, vae: VecSetVAE, data_root, rows: list[str],
+                        progress: bool) -> None:
+    """Every latent cache the jobs of ``rows`` read, made before they start: two processes must
+    not build one twice (train_flow's held-out set: its first eval_shapes pairs' cache)."""
+    configs = {c.strategy: c for c in (_row_flow_config(cfg, r, 0) for r in rows if r != "coarse")}
+    for fcfg in configs.values():
+        encode_pairs(vae, data_root, "train", fcfg.strategy, seed=fcfg.match_seed, progress=progress)
+        encode_pairs(vae, data_root, "heldout", fcfg.strategy, seed=fcfg.match_seed,
+                     max_pairs=fcfg.eval_shapes, progress=progress)
+
+
+def _run_here(todo: list[tuple[str, int]], vae: VecSetVAE, held: HeldOutSet | None, job: dict,
+              finished, bar, progress: bool) -> None:
+    """The ``todo`` jobs one after the other in this process, the progress bar naming the one running."""
+    for row, seed in todo:
+        if bar is not None:
+            bar.set_postfix_str(f"{row} seed {seed}")
+        finished(row, seed, _run_and_store(row, seed, vae, held, progress=progress, **job))
+
+
+def _run_in_processes(todo: list[tuple[str, int]], workers: int, worker_args: tuple, job: dict,
+                      finished) -> None:
+    """The ``todo`` jobs (:func:`_worker_job` with ``job``) in ``workers`` spawned processes, each
+    with ``worker_args`` (vae, features, inception) and its share of the CPU threads."""
+    threads = max(1, torch.get_num_threads() // workers)
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_worker_start,
+                             initargs=(*worker_args, threads)) as pool:
+        futures = {pool.submit(_worker_job, row, seed, **job): (row, seed) for row, seed in todo}
+        try:
+            for fut in as_completed(futures):
+                finished(*futures[fut], fut.result())
+        except BaseException:
+            # A failed job (or Ctrl-C): start nothing new; finished results are on disk.
+            for fut in futures:
+                fut.cancel()
+            raise
+
+
+def _reuse_seed_free_rows(results: dict, seeds: list[int], out: Path, finished) -> None:
+    """A seed-free row's other seeds: its first seed's result, relabelled and stored (then
+    ``finished(row, seed, result)``)."""
+    for row in SEED_FREE_ROWS:
+        first = results.get((row, seeds[0]))
+        for seed in seeds[1:]:
+            if first is not None and results[(row, seed)] is None:
+                reused = {**first, "seed": seed, "reused_from_seed": seeds[0]}
+                atomic_write_text(out / "runs" / f"{row}-s{seed}" / "result.json",
+                                  json.dumps(reused, indent=1))
+                finished(row, seed, reused)
 
 
 def _stored(out: Path, row: str, seed: int, identity: dict, progress: bool = False) -> dict | None:

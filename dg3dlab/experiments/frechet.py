@@ -31,12 +31,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
 from scipy import linalg
 
+from dg3dlab.core.atomic import atomic_path
 from dg3dlab.geometry.render import dodecahedron_cameras, render_mesh_views, resize_image
 
 PAPER_DISTANCE = 2.14        # camera distance for a shape inside the unit sphere
@@ -203,6 +205,23 @@ class MultiViewFeatures:
     def subset(self, idx) -> "MultiViewFeatures":
         """The features of shapes ``idx`` (repeats allowed, as a bootstrap resample draws them)."""
         return MultiViewFeatures(self.features[:, np.asarray(idx)], self.label)
+
+
+def save_features(path: Path, features: MultiViewFeatures) -> None:
+    """``features`` (V, N, D, stored as float32) and their label as an .npz at ``path``, atomically."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, features=np.asarray(features.features, np.float32),
+                                label=np.array(features.label))
+
+
+def load_features(path: Path) -> MultiViewFeatures | None:
+    """The :class:`MultiViewFeatures` (V, N, D) that :func:`save_features` wrote at ``path``, or
+    None when there is no such file."""
+    if not Path(path).exists():
+        return None
+    with np.load(path) as data:
+        return MultiViewFeatures(data["features"], str(data["label"]))
 
 
 def kid_label_of(fd_label: str) -> str:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
-from dg3dlab.experiments.frechet import MultiViewFeatures, multiview_difference_fn
+from dg3dlab.experiments.frechet import MultiViewFeatures, kid_label_of, load_features, multiview_difference_fn
 from dg3dlab.experiments.stats import bootstrap_set_difference, paired_bootstrap
 from dg3dlab.metrics import KEYS, LABELS
 
@@ -107,6 +107,58 @@ def compare_to_reference(results: dict, rows: list[str], seeds: list[int], featu
     return out
 
 
+def _paper_inference_summary(rs: list[dict], metrics: tuple[str, ...]) -> dict:
+    """``full`` at the paper's inference settings: those settings, each metric's statistics over
+    seeds, and the paired difference (paper's − ours) of every per-shape metric."""
+    paper = [r["metrics_paper_inference"] for r in rs]
+    return {"settings": rs[0]["paper_inference"],
+            "metrics": {k: _stats([m[k] for m in paper]) for k in metrics if k in paper[0]},
+            "vs_ours": {k: _interval_dict(paired_bootstrap(
+                _per_shape_mean(rs, k, "metrics_paper_inference"), _per_shape_mean(rs, k)))
+                for k in KEYS}}
+
+
+def _row_summary(row: str, rs: list[dict], seeds: list[int], metrics: tuple[str, ...], target: float,
+                 vs_full: dict | None) -> dict:
+    """One row of ablation.json from its results ``rs`` (one per seed)."""
+    extra = {}
+    if all("metrics_paper_inference" in r for r in rs):   # full at the paper's settings
+        extra["paper_inference"] = _paper_inference_summary(rs, metrics)
+    return {
+        "name": row, "seeds": list(seeds), **extra,
+        "vs_full": vs_full,
+        "metrics": {k: _stats([r["metrics"][k] for r in rs]) for k in metrics},
+        "failures": int(sum(r["metrics"]["failures"] for r in rs)),
+        "curve": _mean_curve([r["curve"] for r in rs]),
+        "train_seconds": float(np.mean([r["train_seconds"] for r in rs])),
+        "seconds": float(np.mean([r["seconds"] for r in rs])),
+        "steps_to_target": [steps_to_target(r["curve"], target) for r in rs] if rs[0]["curve"] else [],
+        "paper_fid": PAPER_FID.get(row),
+    }
+
+
+def _mean_hits(row: dict | None) -> float | None:
+    """A row's steps to target averaged over seeds; None when a seed never got there (or no curve)."""
+    hits = (row or {}).get("steps_to_target") or []
+    return float(np.mean(hits)) if hits and all(h is not None for h in hits) else None
+
+
+def _efficiency_ratios(by_name: dict, budget: int) -> tuple[dict, dict]:
+    """The ``cross-attn`` / ``full`` and ``no-tm`` / ``full`` steps-to-target ratios, and for a row
+    that never reaches the target within ``budget`` steps a lower bound of its ratio instead."""
+    ratios, lower_bounds = {}, {}
+    for other in ("cross-attn", "no-tm"):
+        if other not in by_name or "full" not in by_name:
+            continue   # a suite without the row has no ratio to give, not one "not reached"
+        a, b = _mean_hits(by_name[other]), _mean_hits(by_name["full"])
+        ratios[f"{other}/full"] = a / b if a is not None and b else None
+        hits = by_name[other].get("steps_to_target")
+        if a is None and b and hits:
+            # a seed that never got there needs more than the whole budget
+            lower_bounds[f"{other}/full"] = float(np.mean([budget if h is None else h for h in hits])) / b
+    return ratios, lower_bounds
+
+
 def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
                        preset: str | None, features=None) -> dict:
     """The ablation.json dict of ``results`` {(row, seed): result}: per row every metric's mean,
@@ -116,47 +168,9 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
     target = (1 - cfg.improvement) * any_result["curve_coarse_chamfer_l1"]
     metrics = METRICS + (("kid",) if all("kid" in r["metrics"] for r in results.values()) else ())
     versus = compare_to_reference(results, rows, seeds, features)
-    out_rows = []
-    for row in rows:
-        rs = [results[(row, s)] for s in seeds]
-        hits = [steps_to_target(r["curve"], target) for r in rs] if rs[0]["curve"] else []
-        extra = {}
-        if all("metrics_paper_inference" in r for r in rs):   # full at the paper's settings
-            paper = [r["metrics_paper_inference"] for r in rs]
-            extra["paper_inference"] = {
-                "settings": rs[0]["paper_inference"],
-                "metrics": {k: _stats([m[k] for m in paper]) for k in metrics if k in paper[0]},
-                "vs_ours": {k: _interval_dict(paired_bootstrap(
-                    _per_shape_mean(rs, k, "metrics_paper_inference"), _per_shape_mean(rs, k)))
-                    for k in KEYS}}
-        out_rows.append({
-            "name": row, "seeds": list(seeds), **extra,
-            "vs_full": versus.get(row),
-            "metrics": {k: _stats([r["metrics"][k] for r in rs]) for k in metrics},
-            "failures": int(sum(r["metrics"]["failures"] for r in rs)),
-            "curve": _mean_curve([r["curve"] for r in rs]),
-            "train_seconds": float(np.mean([r["train_seconds"] for r in rs])),
-            "seconds": float(np.mean([r["seconds"] for r in rs])),
-            "steps_to_target": hits,
-            "paper_fid": PAPER_FID.get(row),
-        })
-    by_name = {r["name"]: r for r in out_rows}
-
-    def mean_hits(name):
-        hits = by_name.get(name, {}).get("steps_to_target") or []
-        return float(np.mean(hits)) if hits and all(h is not None for h in hits) else None
-
-    # A row that never reaches the target within the budget still bounds its ratio from below.
-    ratios, lower_bounds = {}, {}
-    for other in ("cross-attn", "no-tm"):
-        if other not in by_name or "full" not in by_name:
-            continue   # a suite without the row has no ratio to give, not one "not reached"
-        a, b = mean_hits(other), mean_hits("full")
-        ratios[f"{other}/full"] = a / b if a is not None and b else None
-        hits = by_name.get(other, {}).get("steps_to_target")
-        if a is None and b and hits:
-            # a seed that never got there needs more than the whole budget
-            lower_bounds[f"{other}/full"] = float(np.mean([cfg.steps if h is None else h for h in hits])) / b
+    out_rows = [_row_summary(row, [results[(row, s)] for s in seeds], seeds, metrics, target,
+                             versus.get(row)) for row in rows]
+    ratios, lower_bounds = _efficiency_ratios({r["name"]: r for r in out_rows}, cfg.steps)
     return {"preset": preset, "config": identity["config"], "vae_sha256": identity["vae_sha256"],
             "data": identity["data"], "fd_label": identity["features"], "seeds": list(seeds),
             "protocol": identity["config"].get("protocol") or "as configured",
@@ -165,7 +179,7 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
             "rows": out_rows,
             "efficiency": {"target_chamfer_l1": target, "improvement": cfg.improvement,
                            "curve_coarse_chamfer_l1": any_result["curve_coarse_chamfer_l1"],
-                           "mean_steps_to_target": {r["name"]: mean_hits(r["name"]) for r in out_rows
+                           "mean_steps_to_target": {r["name"]: _mean_hits(r) for r in out_rows
                                                     if r["steps_to_target"]},
                            "ratios": ratios, "ratio_lower_bounds": lower_bounds}}
 
@@ -184,76 +198,103 @@ def _delta(row: dict, key: str, digits: int) -> str:
     return f"{d['estimate']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]{mark}"
 
 
-def markdown_table(summary: dict) -> str:
-    """ablation.md: the main table (CD-L1, F@0.01, FD, KID: mean ± std over seeds, and each row's
-    paired difference against ``full`` with its 95 % interval over shapes), the other metrics,
-    ``full`` at the paper's inference settings, then how to read it and the efficiency ratios."""
-    fd = summary["fd_label"]
-    kid = "kid" in summary.get("metric_keys", [])
-    kid_label = fd.replace("FD", "KID") if fd.startswith("FD") else "KID"
-    digits = {"chamfer_l1": 4, "chamfer_l2": 5, "fd": 2, "kid": 4}
-    head = ["row", "CD-L1 ↓", "Δ CD-L1 vs full", "F@0.01 ↑", "Δ F@0.01 vs full", f"{fd} ↓"]
-    head += [f"{kid_label} ↓", f"Δ {kid_label} vs full"] if kid else []
+#: decimals of a metric in the tables (3 for any other)
+DIGITS = {"chamfer_l1": 4, "chamfer_l2": 5, "fd": 2, "kid": 4}
+
+
+def _main_table(summary: dict, kid_label: str | None) -> list[str]:
+    """The main table's lines: CD-L1, F@0.01, FD (and KID when ``kid_label``) as mean ± std over
+    seeds with each row's Δ vs ``full``, the paper's FID and the steps to target per seed."""
+    head = ["row", "CD-L1 ↓", "Δ CD-L1 vs full", "F@0.01 ↑", "Δ F@0.01 vs full", f"{summary['fd_label']} ↓"]
+    if kid_label:
+        head += [f"{kid_label} ↓", f"Δ {kid_label} vs full"]
     head += ["paper FID (paper's figure)", "steps to target"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary["rows"]:
-        hits = r["steps_to_target"]
-        hit = "" if not hits else ", ".join("–" if h is None else str(h) for h in hits)
         m = r["metrics"]
         cells = [f"`{r['name']}`", _fmt(m["chamfer_l1"], 4), _delta(r, "chamfer_l1", 4),
                  _fmt(m["fscore"], 3), _delta(r, "fscore", 3), _fmt(m["fd"], 2)]
-        cells += [_fmt(m["kid"], 4), _delta(r, "kid", 4)] if kid else []
-        cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}", hit]
+        if kid_label:
+            cells += [_fmt(m["kid"], 4), _delta(r, "kid", 4)]
+        cells += ["" if r["paper_fid"] is None else f"{r['paper_fid']:.2f}",
+                  ", ".join("–" if h is None else str(h) for h in r["steps_to_target"])]
         lines.append("| " + " | ".join(cells) + " |")
-    others = [k for k in KEYS if k not in ("chamfer_l1", "fscore")]
-    lines += ["", "| row | " + " | ".join(f"{LABELS[k]}" for k in others) + " | train s |",
-              "|" + "---|" * (len(others) + 2)]
-    for r in summary["rows"]:
-        cells = [f"{_fmt(r['metrics'][k], digits.get(k, 3))} {_delta(r, k, digits.get(k, 3))}".strip()
-                 for k in others]
-        lines.append(f"| `{r['name']}` | " + " | ".join(cells)
-                     + f" | {r['train_seconds']:.1f} |" if r["train_seconds"] else
-                     f"| `{r['name']}` | " + " | ".join(cells) + " | |")
-    paper_rows = [r for r in summary["rows"] if r.get("paper_inference")]
-    for r in paper_rows:
-        pi = r["paper_inference"]
-        st = pi["settings"]
-        lines += ["", f"`{r['name']}` at the paper's inference settings (noise level "
-                      f"{st['noise_level']}, guidance {st['guidance']}) beside ours "
-                      f"(noise level {summary['inference']['noise_level']}, guidance "
-                      f"{summary['inference']['guidance']}); Δ = paper's − ours, paired over shapes:",
-                  "", "| settings | CD-L1 ↓ | F@0.01 ↑ | " + f"{fd} ↓ |", "|---|---|---|---|",
-                  f"| ours | {_fmt(r['metrics']['chamfer_l1'], 4)} | {_fmt(r['metrics']['fscore'], 3)} | "
-                  f"{_fmt(r['metrics']['fd'], 2)} |",
-                  f"| paper's | {_fmt(pi['metrics']['chamfer_l1'], 4)} | {_fmt(pi['metrics']['fscore'], 3)} | "
-                  f"{_fmt(pi['metrics']['fd'], 2)} |",
-                  f"| Δ | {_delta({'vs_full': pi['vs_ours']}, 'chamfer_l1', 4)} | "
-                  f"{_delta({'vs_full': pi['vs_ours']}, 'fscore', 3)} | |"]
-    eff = summary["efficiency"]
+    return lines
 
-    def ratio_text(k, v):
+
+def _other_metrics_table(summary: dict) -> list[str]:
+    """The second table's lines: every other per-shape metric with its Δ vs ``full``, and the
+    training seconds (an empty cell for a row that does not train)."""
+    others = [k for k in KEYS if k not in ("chamfer_l1", "fscore")]
+    lines = ["| row | " + " | ".join(f"{LABELS[k]}" for k in others) + " | train s |",
+             "|" + "---|" * (len(others) + 2)]
+    for r in summary["rows"]:
+        cells = [f"{_fmt(r['metrics'][k], DIGITS.get(k, 3))} {_delta(r, k, DIGITS.get(k, 3))}".strip()
+                 for k in others]
+        train = f" {r['train_seconds']:.1f} " if r["train_seconds"] else " "
+        lines.append(f"| `{r['name']}` | " + " | ".join(cells) + f" |{train}|")
+    return lines
+
+
+def _paper_inference_table(summary: dict, r: dict) -> list[str]:
+    """The lines comparing row ``r`` at the paper's inference settings with ours (Δ paired over shapes)."""
+    pi, st, ours = r["paper_inference"], r["paper_inference"]["settings"], summary["inference"]
+    vs_ours = {"vs_full": pi["vs_ours"]}
+    return ["", f"`{r['name']}` at the paper's inference settings (noise level {st['noise_level']}, "
+                f"guidance {st['guidance']}) beside ours (noise level {ours['noise_level']}, guidance "
+                f"{ours['guidance']}); Δ = paper's − ours, paired over shapes:",
+            "", f"| settings | CD-L1 ↓ | F@0.01 ↑ | {summary['fd_label']} ↓ |", "|---|---|---|---|",
+            f"| ours | {_fmt(r['metrics']['chamfer_l1'], 4)} | {_fmt(r['metrics']['fscore'], 3)} | "
+            f"{_fmt(r['metrics']['fd'], 2)} |",
+            f"| paper's | {_fmt(pi['metrics']['chamfer_l1'], 4)} | {_fmt(pi['metrics']['fscore'], 3)} | "
+            f"{_fmt(pi['metrics']['fd'], 2)} |",
+            f"| Δ | {_delta(vs_ours, 'chamfer_l1', 4)} | {_delta(vs_ours, 'fscore', 3)} | |"]
+
+
+def _ratio_text(eff: dict) -> str:
+    """The efficiency ratios as text: a value, a lower bound "(not reached)", or "not reached"."""
+    def one(k, v):
         if v is not None:
             return f"{k} = {v:.2f}"
         bound = eff.get("ratio_lower_bounds", {}).get(k)
         return f"{k} > {bound:.2f} (not reached)" if bound else f"{k}: not reached"
+    return ", ".join(one(k, v) for k, v in eff["ratios"].items()) or "none (no cross-attn or no-tm row)"
 
-    ratio = ", ".join(ratio_text(k, v) for k, v in eff["ratios"].items()) or "none (no cross-attn or no-tm row)"
-    n_seeds = len(summary["seeds"])
+
+def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
+    """The closing lines: the protocol, the evaluation set, how to read Δ and ≠, and the efficiency."""
+    fd, eff = summary["fd_label"], summary["efficiency"]
     ev = summary.get("evaluation") or {}
     where = (f"{ev.get('n_shapes', summary['config']['eval_shapes'])} shapes of "
              f"{ev.get('root', 'the held-out split')} (split: {ev.get('split') or 'all pairs'})")
-    lines += ["", f"Protocol: {summary.get('protocol', 'as configured')}. Evaluated on {where}. "
-              f"Values: mean ± sample std over {n_seeds} seed(s) (training noise). Δ: the row minus "
-              "`full` per shape (seeds averaged), mean and 95 % percentile-bootstrap interval over "
-              f"shapes ({kid_label + ': resampled shape sets' if kid else 'per-shape metrics'}); "
-              "**≠** marks an interval that excludes 0 — only there does a row differ from `full`. "
-              f"↓ for CD, {fd}{' and ' + kid_label if kid else ''}, ↑ otherwise. The paper's FID "
-              "(Table 2, 350 Objaverse objects, ~100k steps) is quoted for direction only.",
-              f"Steps to target: first evaluated step with curve CD-L1 ≤ {eff['target_chamfer_l1']:.4f} "
-              + ("(the coarse input's own CD), " if eff["improvement"] == 0 else
-                 f"(coarse improved by {eff['improvement']:.0%}), ")
-              + f"per seed (– = not within "
-              f"{summary['config']['steps']} steps). Ratios: {ratio}."]
+    resampled = f"{kid_label}: resampled shape sets" if kid_label else "per-shape metrics"
+    image_metrics = f"{fd} and {kid_label}" if kid_label else fd
+    if eff["improvement"] == 0:
+        target = "(the coarse input's own CD), "
+    else:
+        target = f"(coarse improved by {eff['improvement']:.0%}), "
+    return ["", f"Protocol: {summary.get('protocol', 'as configured')}. Evaluated on {where}. "
+            f"Values: mean ± sample std over {len(summary['seeds'])} seed(s) (training noise). Δ: the "
+            "row minus `full` per shape (seeds averaged), mean and 95 % percentile-bootstrap interval "
+            f"over shapes ({resampled}); "
+            "**≠** marks an interval that excludes 0 — only there does a row differ from `full`. "
+            f"↓ for CD, {image_metrics}, ↑ otherwise. The paper's FID "
+            "(Table 2, 350 Objaverse objects, ~100k steps) is quoted for direction only.",
+            f"Steps to target: first evaluated step with curve CD-L1 ≤ {eff['target_chamfer_l1']:.4f} "
+            f"{target}per seed (– = not within {summary['config']['steps']} steps). "
+            f"Ratios: {_ratio_text(eff)}."]
+
+
+def markdown_table(summary: dict) -> str:
+    """ablation.md: the main table (CD-L1, F@0.01, FD, KID: mean ± std over seeds, and each row's
+    paired difference against ``full`` with its 95 % interval over shapes), the other metrics,
+    ``full`` at the paper's inference settings, then how to read it and the efficiency ratios."""
+    kid_label = kid_label_of(summary["fd_label"]) if "kid" in summary.get("metric_keys", []) else None
+    lines = _main_table(summary, kid_label) + [""] + _other_metrics_table(summary)
+    for r in summary["rows"]:
+        if r.get("paper_inference"):
+            lines += _paper_inference_table(summary, r)
+    lines += _reading_notes(summary, kid_label)
     return "\n".join(lines) + "\n"
 
 
@@ -339,10 +380,8 @@ def _stored_features(out: Path, rows: list[str], seeds: list[int], results: dict
     when the fine shapes' are missing (a result made before features were kept). A seed-free row's
     other seeds (``reused_from_seed`` in its result) share the features of the seed it came from."""
     def load(path):
-        if not path.exists():
-            return None
-        with np.load(path) as data:
-            return data["features"]
+        stored = load_features(path)
+        return None if stored is None else stored.features
 
     fine = load(Path(out) / "fine_features.npz")
     if fine is None:
