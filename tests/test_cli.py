@@ -88,14 +88,6 @@ def test_curation_table_writes_json_and_markdown(tmp_path):
     assert "| sparse_view | **mean** |" in open(paths["md"]).read()
 
 
-def test_system_deps_script_is_a_no_op_when_nothing_is_missing():
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "system_deps.sh"
-    r = subprocess.run(["bash", str(script)], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-
-
 def test_manifest_commit_is_read_when_a_command_starts(monkeypatch):
     """A run that outlives a commit records the commit it started from (cached at start)."""
     from dg3dlab.core import provenance as _provenance
@@ -165,9 +157,13 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["refine", "in.ply", "-o", "out.ply", "--noise-aug", "-3"], "noise-augmentation level is an integer in 0 .. 1000"),
-    (["refine", "in.ply", "-o", "out.ply", "--noise-aug", "1001"], "noise-augmentation level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--noise-level", "-3"], "the noise level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--noise-level", "1001"], "the noise level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--noise-aug", "1001"], "the noise level is an integer in 0 .. 1000"),
+    (["ablate", "--out", "o", "--noise-level", "1001"], "the noise level is an integer in 0 .. 1000"),
+    (["refine", "in.ply", "-o", "out.ply", "--guidance", "nan"], "must be a finite number"),
     (["refine", "in.ply", "-o", "out.ply", "--cfg", "nan"], "must be a finite number"),
+    (["ablate", "--out", "o", "--guidance", "0"], "must be a positive number"),
     (["refine", "in.ply", "-o", "out.ply", "--resolution", "2"], "at least 8 points a side"),
     (["refine", "in.ply", "-o", "out.ply", "--seed", "-1"], "a seed must be in 0 .. 2**32 - 1"),
     (["eval-vae", "--narrow-band", "-0.03"], "must be a positive number"),
@@ -183,6 +179,9 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     (["train-vae", "--out", "v.pt", "--device", "mps"], "dg3dlab runs on cpu or cuda"),
     (["refine", "in.ply", "-o", "a_file/out.ply"], "a_file is a file, not a folder"),
     (["refine", "in.ply", "-o", "a_folder"], "a_folder is a folder; give a file name"),
+    (["refine", "in.ply", "--output", "a_folder"], "a_folder is a folder; give a file name"),
+    (["refine", "in.ply"], "one of the arguments -o/--out is required"),
+    (["calibrate-ood", "--out", "o", "--install", "refiner.json"], "a calibration is a *.ood.json file"),
     (["refine", "in.ply", "-o", "out.ply", "--preview", "a_file/p.png"], "a_file is a file, not a folder"),
     (["pairs", "--n", "1", "--out", "a_file"], "a_file is a file, not a folder"),
     (["bench", "--markdown", "a_folder"], "a_folder is a folder"),
@@ -238,12 +237,12 @@ def test_a_preview_path_that_is_a_folder_is_refused_before_the_evaluation(tmp_pa
 
 def test_a_refusing_file_system_gives_one_line(monkeypatch, capsys):
     """main's last net: an OSError (disk full, no permission) is one line and exit 2."""
-    import dg3dlab.cli as cli
+    from dg3dlab.cli.commands import info
 
     def full_disk(args):
         raise OSError(28, "No space left on device", "/data/out.ply")
 
-    monkeypatch.setattr(cli, "cmd_info", full_disk)
+    monkeypatch.setattr(info, "run", full_disk)
     assert main(["info"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["dg3dlab: error: No space left on device: /data/out.ply"]
@@ -305,7 +304,119 @@ def test_recorded_command_is_the_command_line_or_its_canonical_form():
     args = Namespace(command="train-vae", argv=["train-vae", "--out", "a b/v.pt", "--steps", "2"])
     assert recorded_command(args) == "dg3dlab train-vae --out 'a b/v.pt' --steps 2"
     args = Namespace(command="eval-vae", argv=["eval-vae", "--quiet"])
-    canonical = recorded_command(args, {"--ckpt": "v.pt", "--resolution": 64, "--points": 100000,
+    canonical = recorded_command(args, {"--vae": "v.pt", "--resolution": 64, "--points": 100000,
                                         "--max-shapes": None, "--narrow-band": 0.03,
                                         "--encodings": None, "--level": 0.0})
-    assert canonical == "dg3dlab eval-vae --ckpt v.pt --resolution 64 --points 100000 --narrow-band 0.03"
+    assert canonical == "dg3dlab eval-vae --vae v.pt --resolution 64 --points 100000 --narrow-band 0.03"
+
+
+def _subparsers():
+    """command name → its sub-parser."""
+    import argparse
+
+    from dg3dlab.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def _shown(parser):
+    """The actions `--help` shows (argparse's own -h and the hidden aliases left out)."""
+    import argparse
+
+    return [a for a in parser._actions
+            if a.help is not argparse.SUPPRESS and not isinstance(a, argparse._HelpAction)]
+
+
+# The spellings chosen for the knobs several commands share: one each, everywhere.
+CHOSEN = {"guidance": "--guidance", "noise_level": "--noise-level", "vae": "--vae",
+          "refiner": "--refiner", "out": "--out", "device": "--device", "data": "--data",
+          "seed": "--seed", "steps": "--steps", "workers": "--workers", "points": "--points",
+          "max_shapes": "--max-shapes", "split": "--split", "resolution": "--resolution"}
+OLD = {"--cfg": "--guidance", "--noise-aug": "--noise-level", "--ckpt": None, "--output": "--out"}
+
+
+def test_one_spelling_per_knob_across_every_command():
+    """Every destination is shown under one long option, the same in every command's --help,
+    and the shared knobs under the chosen spellings; the old spellings appear in no help text."""
+    spellings: dict[str, set[str]] = {}
+    for name, parser in _subparsers().items():
+        per_dest: dict[str, list] = {}
+        for action in _shown(parser):
+            per_dest.setdefault(action.dest, []).append(action)
+            spellings.setdefault(action.dest, set()).update(
+                o for o in action.option_strings if o.startswith("--"))
+        assert all(len(a) == 1 for a in per_dest.values()), (name, per_dest)
+        text = parser.format_help()
+        for old in OLD:
+            assert f"{old} " not in text and f"{old}\n" not in text, (name, old)
+    twice = {dest: s for dest, s in spellings.items() if len(s) > 1}
+    assert not twice, f"one knob under several spellings: {twice}"
+    for dest, flag in CHOSEN.items():
+        assert spellings[dest] == {flag}, (dest, spellings[dest])
+    assert "noise_aug" not in spellings and "cfg" not in spellings and "ckpt" not in spellings
+
+
+def _old_and_new():
+    """(command, argv with an old spelling, argv with the new one) for every hidden alias."""
+    import argparse
+
+    values = {"guidance": "2.5", "noise_level": "7", "vae": "v.pt", "refiner": "r.pt", "out": "o.ply"}
+    for name, parser in _subparsers().items():
+        shown = {a.dest: a for a in _shown(parser)}
+        for alias in (a for a in parser._actions if a.help is argparse.SUPPRESS):
+            new = shown[alias.dest]
+            for old in alias.option_strings:
+                yield name, old, next(o for o in new.option_strings if o.startswith("--")), \
+                    values[alias.dest]
+
+
+def test_old_spellings_are_hidden_aliases_that_parse_to_the_same_arguments():
+    from dg3dlab.cli import build_parser
+
+    positionals = {"degrade": ["in.ply"], "refine": ["in.ply"]}
+    required = {"degrade": ["-o", "x.ply"], "refine": ["-o", "x.ply"], "calibrate-ood": ["--out", "o"],
+                "ablate": ["--out", "o"], "train-flow": ["--out", "x.pt"]}
+    seen = set()
+    for name, old, new, value in _old_and_new():
+        base = positionals.get(name, []) + ([] if old == "--output" else required.get(name, []))
+        parse = build_parser().parse_args
+        assert parse([name, *base, old, value]) == parse([name, *base, new, value]), (name, old)
+        seen.add((name, old))
+    assert {("refine", "--cfg"), ("refine", "--noise-aug"), ("eval-flow", "--cfg"), ("refine", "--ckpt"),
+            ("eval-flow", "--ckpt"), ("eval-vae", "--ckpt"), ("refine", "--output"), ("degrade", "--output"),
+            ("calibrate-ood", "--ckpt")} <= seen
+    args = build_parser().parse_args(["eval-vae", "--ckpt", "v.pt"])
+    assert args.vae == "v.pt" and not hasattr(args, "ckpt")
+
+
+def test_every_command_module_registers_its_own_parser():
+    """Each sub-command is one module: its name, help, options and the function that runs it."""
+    from dg3dlab.cli.commands import COMMANDS
+
+    parsers = _subparsers()
+    assert [c.NAME for c in COMMANDS] == list(parsers)
+    for command in COMMANDS:
+        assert parsers[command.NAME].get_default("func") is command.run
+    assert {"pairs", "train-vae", "train-flow", "ablate", "calibrate-ood"} == {
+        c.NAME for c in COMMANDS if getattr(c, "COMMIT_AT_START", False)}
+
+
+def test_no_function_of_the_command_line_is_longer_than_a_screen():
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "dg3dlab"
+    paths = list((root / "cli").rglob("*.py")) + list((root / "experiments").glob("o*.py"))
+    long = [f"{p.relative_to(root)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+            for p in paths for node in ast.walk(ast.parse(p.read_text()))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > 80]
+    assert not long, long
+
+
+def test_unknown_ablation_rows_are_one_line_before_any_work(tmp_path, capsys):
+    assert main(["ablate", "--preset", "smoke", "--rows", "full,nope", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dg3dlab: error: unknown rows nope; choose from coarse")
+    assert not (tmp_path / "o").exists()

@@ -1,7 +1,7 @@
 """The out-of-distribution score of `dg3dlab refine`: the shipped samples pass, shapes far from the
 families warn once on stderr and are refined all the same, `--json` reports score and threshold,
-the shipped calibration is the one `scripts/ood_calibration.py` measured, and `eval-flow` /
-`eval-vae` evaluate any pair folder and split."""
+the shipped calibration is the one `dg3dlab calibrate-ood` measured (and the command runs, resumes and
+installs on small models), and `eval-flow` / `eval-vae` evaluate any pair folder and split."""
 
 import json
 from pathlib import Path
@@ -109,7 +109,7 @@ def test_without_a_calibration_the_score_is_reported_and_labelled(smoke_vae, smo
                       progress=False).checkpoint
     src = tmp_path / "ball.ply"
     trimesh.creation.icosphere(3).export(src)
-    rc, report, err = _refine_json(src, tmp_path / "out.ply", capsys, "--ckpt", ckpt, "--vae", smoke_vae[1])
+    rc, report, err = _refine_json(src, tmp_path / "out.ply", capsys, "--refiner", ckpt, "--vae", smoke_vae[1])
     assert rc == 0 and err == ""
     assert report["ood"]["threshold"] is None and report["ood"]["out_of_distribution"] is False
     assert np.isfinite(report["ood"]["score"]) and "another VAE" in report["ood"]["calibration"]
@@ -152,21 +152,21 @@ def test_eval_flow_and_eval_vae_take_any_folder_and_split(smoke_vae, smoke_pairs
     common = ["--data", str(smoke_pairs), "--points", "1000", "--resolution", "24", "--quiet"]
     n_train = len(PairDataset(smoke_pairs, "train"))
     capsys.readouterr()
-    assert main(["eval-flow", "--ckpt", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "train",
+    assert main(["eval-flow", "--refiner", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "train",
                  "--steps", "1", "--json", *common]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["split"] == "train" and report["n_shapes"] == n_train
     assert report["data"] == str(smoke_pairs)
     assert len(report["ood"]["per_shape"]) == n_train and report["ood"]["threshold"] is None
     assert all(np.isfinite(r["score"]) for r in report["ood"]["per_shape"])
-    assert main(["eval-flow", "--ckpt", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "all",
+    assert main(["eval-flow", "--refiner", str(ckpt), "--vae", str(smoke_vae[1]), "--split", "all",
                  "--max-shapes", "2", "--steps", "1", *common]) == 0
     text = capsys.readouterr().out
     assert text.startswith(f"2 shapes, split all, of {smoke_pairs}") and "out-of-distribution score" in text
-    assert main(["eval-vae", "--ckpt", str(smoke_vae[1]), "--split", "all", "--json", *common]) == 0
+    assert main(["eval-vae", "--vae", str(smoke_vae[1]), "--split", "all", "--json", *common]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["split"] == "all" and report["n_shapes"] == 6
-    assert main(["eval-vae", "--ckpt", str(smoke_vae[1]), "--split", "heldout", *common]) == 0
+    assert main(["eval-vae", "--vae", str(smoke_vae[1]), "--split", "heldout", *common]) == 0
     held = len(PairDataset(smoke_pairs, "heldout"))
     assert capsys.readouterr().out.startswith(f"{held} shapes, split heldout, of {smoke_pairs}")
 
@@ -179,3 +179,70 @@ def test_calibrate_scores_every_training_shape_along_the_users_path(smoke_vae, s
     assert cal.n_shapes == len(rows) == len(train) and cal.vae_sha256 == weights_digest(smoke_vae[0])
     assert cal.threshold == pytest.approx(np.median([r["score"] for r in rows]))
     assert rows[0]["score"] == ood.score_mesh(smoke_vae[0], train[0].coarse_mesh)   # deterministic
+
+
+def test_the_out_of_family_meshes_are_public_and_named():
+    from dg3dlab.experiments.out_of_family import out_of_family_builders, out_of_family_meshes
+
+    names = list(out_of_family_builders())
+    assert names[:3] == ["torus", "torus_knot_2_3", "torus_knot_3_5"] and len(names) == 14 + len(unseen_meshes()) + 1
+    built = out_of_family_meshes(["icosahedron", "capsule"])
+    assert list(built) == ["icosahedron", "capsule"] and len(built["icosahedron"].faces) == 20
+    assert built["capsule"].is_watertight
+    with pytest.raises(KeyError, match="unknown out-of-family meshes banana; known: torus"):
+        out_of_family_meshes(["banana"])
+
+
+def test_calibrate_ood_report_only_rewrites_the_committed_page(tmp_path, capsys):
+    """The committed results/ood/README.md is what the command writes from its calibration.json."""
+    (tmp_path / "calibration.json").write_bytes((ROOT / "results" / "ood" / "calibration.json").read_bytes())
+    assert main(["calibrate-ood", "--out", str(tmp_path), "--report-only"]) == 0
+    page = (tmp_path / "README.md").read_text()
+    assert page == (ROOT / "results" / "ood" / "README.md").read_text()
+    assert "`dg3dlab calibrate-ood --out results/ood --report-only` rewrites this page" in page
+    assert capsys.readouterr().out.startswith("# Out-of-distribution score of `dg3dlab refine`")
+    assert main(["calibrate-ood", "--out", str(tmp_path / "empty"), "--report-only"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no calibration.json here" in err[0]
+
+
+def test_calibrate_ood_runs_installs_and_resumes_on_small_models(smoke_vae, smoke_pairs, tmp_path,
+                                                                 monkeypatch, capsys):
+    """A tiny plan through the command: every candidate scored, the chosen one's calibration
+    installed (its threshold the 99th percentile of its training scores, made for this VAE), and
+    a rerun served from the cache with the same rows."""
+    from dataclasses import replace
+
+    from dg3dlab.cli.commands import calibrate_ood
+    from dg3dlab.experiments.ood_calibration import CANDIDATES, PERCENTILE, CalibrationPlan
+    from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS, RefineSettings
+    from dg3dlab.refiner.train import train_flow
+
+    cfg = replace(FLOW_TRAIN_PRESETS["smoke"], steps=2, eval_every=2, checkpoint_every=2)
+    ckpt = train_flow(tmp_path / "refiner.pt", smoke_vae[0], smoke_pairs, cfg, dit_preset="smoke",
+                      progress=False).checkpoint
+    monkeypatch.setattr(calibrate_ood, "QUICK", CalibrationPlan(
+        "tiny", n_train=4, n_heldout=1, out_of_family=("icosahedron",), n_shipped=1, metric_points=2000))
+    monkeypatch.setattr(calibrate_ood, "SETTINGS", RefineSettings(steps=1, resolution=16, n_points=4096))
+    install = tmp_path / "installed" / "refiner.ood.json"
+    argv = ["calibrate-ood", "--quick", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache"),
+            "--data", str(smoke_pairs), "--refiner", str(ckpt), "--vae", str(smoke_vae[1]),
+            "--install", str(install), "--quiet"]
+    assert main(argv) == 0
+    result = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert len(result["train"]) == 4 and len(result["heldout"]) == 1 and list(result["ood"]) == ["icosahedron"]
+    assert result["chosen"] in CANDIDATES and set(result["candidates"]) == set(CANDIDATES)
+    for name, stats in result["candidates"].items():
+        train = [r[name] for r in result["train"].values() if name in r]
+        assert stats["threshold"] == pytest.approx(np.percentile(train, PERCENTILE))
+    assert result["command"].startswith("dg3dlab calibrate-ood --quick")
+    cal, source = ood.load_calibration(install, smoke_vae[0])
+    assert cal is not None and source == str(install) and cal.n_shapes == 4
+    name = result["chosen"] if result["chosen"] in ood.SCORES else ood.SCORE_NAME
+    assert cal.score == name and cal.threshold == pytest.approx(
+        np.percentile([r[name] for r in result["train"].values()], PERCENTILE))
+    assert capsys.readouterr().out.count(f"wrote {install}") == 1
+    assert main(argv) == 0   # from the cache: the same rows
+    again = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert {k: again[k] for k in ("train", "heldout", "ood", "candidates")} == \
+        {k: result[k] for k in ("train", "heldout", "ood", "candidates")}

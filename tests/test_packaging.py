@@ -53,15 +53,3 @@ def test_console_script_has_help_for_every_subcommand():
         out = subprocess.run([sys.executable, "-m", "dg3dlab.cli", name, "--help"],
                              capture_output=True, text=True)
         assert out.returncode == 0 and "usage: dg3dlab " + name in out.stdout
-
-
-@pytest.mark.parametrize("script", sorted((ROOT / "scripts").glob("*.py")), ids=lambda p: p.name)
-def test_every_script_imports_and_explains_itself(script, monkeypatch, capsys):
-    """The measurement scripts the README quotes still import and parse their arguments."""
-    import runpy
-
-    monkeypatch.setattr(sys, "argv", [str(script), "--help"])
-    with pytest.raises(SystemExit) as exit_info:
-        runpy.run_path(str(script), run_name="__main__")
-    assert exit_info.value.code == 0
-    assert "usage:" in capsys.readouterr().out

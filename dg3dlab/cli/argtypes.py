@@ -117,8 +117,8 @@ def grid_resolution(text: str) -> int:
 
 
 def noise_level(text: str) -> int:
-    """An integer DDPM noise level for noise augmentation: 0 (off) .. the schedule's last level."""
+    """An integer DDPM noise level added to z0 (noise augmentation): 0 (off) .. the schedule's last level."""
     value, top = int(text), NoiseSchedule().n_levels
     if not 0 <= value <= top:
-        raise argparse.ArgumentTypeError(f"the noise-augmentation level is an integer in 0 .. {top}, not {text}")
+        raise argparse.ArgumentTypeError(f"the noise level is an integer in 0 .. {top}, not {text}")
     return value

@@ -111,7 +111,7 @@ def evaluate_grid_narrow_band(fn: Callable[[np.ndarray], np.ndarray], resolution
     grid's mesh unless the interpolated sign is wrong somewhere the tracking never reaches: a
     surface component thinner than the coarse spacing whose interpolation stays farther than
     the seed band from ``level`` (tests: a 0.016-thick plate is found at 64³ with band 0.02, at
-    48³ only with 0.03). ``python scripts/check_narrow_band.py --data PAIRS --every 6`` on 30
+    48³ only with 0.03). ``python research/check_narrow_band.py --data PAIRS --every 6`` on 30
     learned classroom SDFs (15 held-out pairs, fine + coarse, 64³): band 0.03, no sign differs
     from the dense grid and the crossing values are equal, with 18 % of the grid queried
     (8–30 %), 4.8× faster than dense; band 0.02: one grid point's sign differs (a one-voxel

@@ -1,9 +1,9 @@
 """Does the narrow-band decode give the dense decode's mesh? Measured on held-out pairs.
 
-    python scripts/check_narrow_band.py --data runs/pairs-classroom-s0 [--every 3] [--band 0.02]
-        [--resolution 128] [--fine-band-cells 1.0] [--hierarchy-from 64]
+    .venv/bin/python research/check_narrow_band.py --data runs/pairs-classroom-s0 [--every 3] [--band 0.02]
+        [--resolution 128] [--fine-band-cells 1.0] [--hierarchy-from 64] [--vae VAE]
 
-For each chosen held-out pair, the shipped VAE encodes the fine and the coarse surface; each latent
+For each chosen held-out pair, the VAE (default: the shipped one) encodes the fine and the coarse surface; each latent
 is decoded on the dense grid (64³ by default) and with ``evaluate_grid_narrow_band`` (from 96³ on
 seeded by its own half-resolution grid, with a band of ``--fine-band-cells`` fine spacings). Prints the signs that
 differ, the largest difference at the corners of crossing cells (what marching cubes reads), the
@@ -16,24 +16,43 @@ import time
 
 import numpy as np
 
-from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_vae_checkpoint
 from dg3dlab.geometry.grid import (DEFAULT_FINE_BAND_CELLS, DEFAULT_NARROW_BAND, HIERARCHY_FROM,
-                                   _crossing_corners, evaluate_grid, evaluate_grid_narrow_band)
+                                   evaluate_grid, evaluate_grid_narrow_band)
+from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.vae.train import build_vae_from_checkpoint
 
 
+def crossing_corners(values: np.ndarray, level: float = 0.0) -> np.ndarray:
+    """(R, R, R) bool: the corners of every grid cell whose 8 corner values straddle ``level`` —
+    the only values marching cubes reads."""
+    inside = values < level
+    r0, r1, r2 = (n - 1 for n in values.shape)
+    shifts = [(a, b, c) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    first = inside[:r0, :r1, :r2]
+    crossing = np.zeros((r0, r1, r2), bool)
+    for a, b, c in shifts:
+        crossing |= inside[a:r0 + a, b:r1 + b, c:r2 + c] != first
+    corners = np.zeros(values.shape, bool)
+    for a, b, c in shifts:
+        corners[a:r0 + a, b:r1 + b, c:r2 + c] |= crossing
+    return corners
+
+
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--every", type=int, default=3)
-    ap.add_argument("--band", type=float, default=DEFAULT_NARROW_BAND)
-    ap.add_argument("--resolution", type=int, default=64)
-    ap.add_argument("--fine-band-cells", type=float, default=DEFAULT_FINE_BAND_CELLS)
-    ap.add_argument("--hierarchy-from", type=int, default=HIERARCHY_FROM)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="pair folder")
+    ap.add_argument("--vae", default=str(default_vae_checkpoint()), help="VAE checkpoint")
+    ap.add_argument("--every", type=int, default=3, help="every N-th held-out pair")
+    ap.add_argument("--band", type=float, default=DEFAULT_NARROW_BAND, help="seed band (unit-box units)")
+    ap.add_argument("--resolution", type=int, default=64, help="grid points a side")
+    ap.add_argument("--fine-band-cells", type=float, default=DEFAULT_FINE_BAND_CELLS,
+                    help="seed band over a narrow-band seed grid, in fine spacings")
+    ap.add_argument("--hierarchy-from", type=int, default=HIERARCHY_FROM,
+                    help="from this resolution on, seed with the half-resolution narrow band")
     args = ap.parse_args()
-    vae, _ = build_vae_from_checkpoint(default_vae_checkpoint())
+    vae, _ = build_vae_from_checkpoint(args.vae)
     dataset = PairDataset(args.data, "heldout")
     signs, worst, fractions, t_dense, t_band = 0, 0.0, [], 0.0, 0.0
     for n in range(0, len(dataset), args.every):
@@ -50,7 +69,7 @@ def main() -> None:
             t2 = time.perf_counter()
             t_dense, t_band = t_dense + t1 - t0, t_band + t2 - t1
             signs += int(((dense < 0) != (sparse < 0)).sum())
-            corners = _crossing_corners(dense, 0.0)
+            corners = crossing_corners(dense, 0.0)
             worst = max(worst, float(np.abs(dense - sparse)[corners].max(initial=0.0)))
             fractions.append(fraction)
         print(f"pair {pair.index:4d} {pair.family:14s} queried {fractions[-2]:.3f} / {fractions[-1]:.3f}"

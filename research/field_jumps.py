@@ -1,12 +1,13 @@
 """Does the local decoder's SDF jump where a query's k nearest tokens change?
 
-    python scripts/field_jumps.py [--vae data_samples/checkpoints/vae_classroom.pt] [--shapes 6]
+    .venv/bin/python research/field_jumps.py [--vae data_samples/checkpoints/vae_classroom.pt] [--shapes 6]
 
-For each of the first ``--shapes`` held-out pairs: 20 000 points near the fine surface (surface
+For each of the first ``--shapes`` held-out pairs: ``--points`` (20 000) points near the fine surface (surface
 samples + N(0, 0.005) noise), each moved 2e-4 in a random direction. The field's change over that
 step is compared where the step changes the query's k nearest anchors and where it does not: a
 continuous field changes by about the same there; a jump shows as a much larger change. Prints a
-line per shape and writes ``results/vae-levers/field_jumps.json`` (keyed by checkpoint).
+line per shape and adds it to ``results/vae-levers/field_jumps.json`` (``--results``; keyed by
+checkpoint).
 """
 
 from __future__ import annotations
@@ -20,15 +21,17 @@ import torch
 
 from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.provenance import git_commit, machine
-from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.nn.attention import knn_index
+from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.vae.train import build_vae_from_checkpoint
 
 STEP = 2e-4
 
 
 def field_jumps(vae: str, data: str, shapes: int, points: int = 20_000, seed: int = 0) -> dict:
+    """The field's change over a step of STEP where it changes a query's k nearest anchors and
+    where it does not, per shape and over all of them."""
     model, _ = build_vae_from_checkpoint(vae)
     if not model.local:
         raise SystemExit(f"{vae}: a global decoder reads every token; nothing can switch")
@@ -65,16 +68,18 @@ def field_jumps(vae: str, data: str, shapes: int, points: int = 20_000, seed: in
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt")
-    parser.add_argument("--data", default="runs/pairs-classroom-s0")
-    parser.add_argument("--shapes", type=int, default=6)
-    parser.add_argument("--results", default="results/vae-levers/field_jumps.json")
+    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt", help="VAE checkpoint")
+    parser.add_argument("--data", default="runs/pairs-classroom-s0", help="pair folder")
+    parser.add_argument("--shapes", type=int, default=6, help="first N held-out pairs")
+    parser.add_argument("--points", type=int, default=20_000, help="points near each surface")
+    parser.add_argument("--results", default="results/vae-levers/field_jumps.json", help="JSON to add to")
     args = parser.parse_args()
-    result = field_jumps(args.vae, args.data, args.shapes)
+    result = field_jumps(args.vae, args.data, args.shapes, args.points)
     path = Path(args.results)
     stored = json.loads(path.read_text()) if path.exists() else {}
-    stored[args.vae] = {**result, "command": f"python scripts/field_jumps.py --vae {args.vae} "
-                        f"--shapes {args.shapes}", "commit": git_commit(), "machine": machine()}
+    stored[args.vae] = {**result, "command": f"python research/field_jumps.py --vae {args.vae} "
+                        f"--shapes {args.shapes} --points {args.points}", "commit": git_commit(),
+                        "machine": machine()}
     atomic_write_text(path, json.dumps(stored, indent=1))
 
 

@@ -1,6 +1,6 @@
 """Which training lever buys the classroom VAE the most, at one short budget from scratch.
 
-    python scripts/vae_levers.py [--steps 1500] [--shapes 30] [--only NAME ...]   # ~25 min a lever
+    .venv/bin/python research/vae_levers.py [--steps 1500] [--shapes 30] [--only NAME ...]   # ~25 min a lever
 
 Each lever is the classroom recipe (``dg3dlab train-vae --preset classroom``) with one setting
 changed, trained from scratch on the same 714 training pairs for the same wall time: a lever that
@@ -179,12 +179,35 @@ def store_test_time(path: Path, rows: list[dict], checkpoint: str, commit: str) 
     same = {same_as(r) for r in rows}
     kept = [r for r in old if same_as(r) not in same]
     atomic_write_text(path, json.dumps(
-        {"command": "python scripts/vae_levers.py --test-time --shapes S [--split SPLIT] [--settings ...]",
+        {"command": "python research/vae_levers.py --test-time --shapes S [--split SPLIT] [--settings ...]",
          "rows": kept + rows}, indent=1))
 
 
 # VAETrainConfig fields that change what a step computes (the rest only change its numbers)
 COST_FIELDS = ("batch_size", "n_sdf_queries")
+
+
+def vae_step(train_overrides: dict, model_overrides: dict):
+    """One classroom VAE training step (fp32) on a fixed random batch, with VAETrainConfig fields
+    ``train_overrides`` and VAEConfig fields ``model_overrides``: the workload ``dg3dlab bench``
+    times, built here from the public training API."""
+    from dg3dlab.bench.models import training_step
+    from dg3dlab.vae.config import VAE_PRESETS, VAE_TRAIN_PRESETS
+    from dg3dlab.vae.model import VecSetVAE
+    from dg3dlab.vae.train import vae_loss
+
+    torch.manual_seed(0)
+    cfg = replace(VAE_PRESETS["classroom"], **model_overrides)
+    tc = replace(VAE_TRAIN_PRESETS["classroom"], **train_overrides)
+    model = VecSetVAE(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    g = torch.Generator().manual_seed(0)
+    b, n, q = tc.batch_size, cfg.n_points, tc.n_sdf_queries
+    pts = torch.rand(b, n, 3, generator=g) - 0.5                                  # (B, N, 3)
+    batch = {"points": pts, "normals": torch.nn.functional.normalize(pts, dim=-1),
+             "queries": torch.rand(b, q, 3, generator=g) - 0.5,                   # (B, Q, 3)
+             "sdf": torch.rand(b, q, generator=g) * 0.1}                          # (B, Q)
+    return training_step(lambda: vae_loss(model, batch, tc, g, query_seed=0)[0], opt, False)[0]
 
 
 def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
@@ -193,7 +216,6 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
     ``steps_share`` rests on."""
     from statistics import median
 
-    from dg3dlab.bench.models import _vae_step_fn
     from dg3dlab.core.hardware import retain_freed_memory
 
     retain_freed_memory()                # as training does
@@ -204,8 +226,7 @@ def step_costs(rounds: int = 3, steps: int = 6) -> dict[str, float]:
         train = {k: v for k, v in lever.train.items() if k in COST_FIELDS}
         if (lever.model or train) and (lever.model, train) not in settings.values():
             settings[name] = (lever.model, train)
-    fns = {n: _vae_step_fn(bf16=False, train_overrides=train, **model)[0]
-           for n, (model, train) in settings.items()}
+    fns = {n: vae_step(train, model) for n, (model, train) in settings.items()}
     times: dict[str, list[float]] = {n: [] for n in fns}
     for _ in range(rounds):
         for name, step in fns.items():
@@ -255,7 +276,7 @@ def store_row(json_path: Path, row: dict) -> list[dict]:
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = read_rows(json_path)
         done["rows"] = [r for r in done["rows"] if key(r) != key(row)] + [row]
-        done["command"] = "python scripts/vae_levers.py --steps N --shapes S [--only ...]"
+        done["command"] = "python research/vae_levers.py --steps N --shapes S [--only ...]"
         atomic_write_text(json_path, json.dumps(done, indent=1))
         atomic_write_text(json_path.with_name("levers.md"), markdown(done["rows"]))
     return done["rows"]
@@ -289,7 +310,7 @@ def main() -> None:
         # every run is kept: on a shared 2-core machine a step's cost drifts by ±10 % within minutes
         cost_path = results / "step_cost.json"
         stored = read_json(cost_path, {"runs": []})
-        stored = {"command": "python scripts/vae_levers.py --step-cost", "runs": stored["runs"] + [
+        stored = {"command": "python research/vae_levers.py --step-cost", "runs": stored["runs"] + [
             {"commit": git_commit(), "machine": machine(), "seconds_per_step": costs,
              "relative": {n: s / costs["baseline"] for n, s in costs.items()}}]}
         atomic_write_text(cost_path, json.dumps(stored, indent=1))

@@ -1,6 +1,6 @@
 """Does a refiner use its image prompt? Three measurements on the held-out pairs.
 
-    python scripts/image_prompt_use.py [--ckpt REFINER] [--vae VAE] [--data PAIRS]
+    .venv/bin/python research/image_prompt_use.py [--refiner REFINER] [--vae VAE] [--data PAIRS]
 
 1. The refined latent's error ‖z − z1‖² / ‖z0 − z1‖² with the true prompt, another shape's
    prompt, a blank (white) prompt, and the true prompt with guidance 3: a refiner that reads the
@@ -13,30 +13,40 @@
 
 import argparse
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
-from dg3dlab.refiner.latents import encode_pairs
 from dg3dlab.refiner.dit import timestep_features
-from dg3dlab.refiner.train import _batch
-from dg3dlab.refiner.model import build_refiner_from_checkpoint
+from dg3dlab.refiner.latents import LatentPairs, encode_pairs
+from dg3dlab.refiner.model import Refiner, build_refiner_from_checkpoint
 from dg3dlab.refiner.sampling import sample_latents
 from dg3dlab.vae.train import build_vae_from_checkpoint
 
 
+@torch.no_grad()
+def flow_states(lp: LatentPairs, refiner: Refiner) -> dict[str, torch.Tensor]:
+    """Every pair of ``lp`` as flow states, as training sees them: z0 (coarse, anchor offset 0),
+    z1 (fine, offset fine − coarse query point), the prompts and the coarse anchors."""
+    anchors = torch.from_numpy(lp.coarse_queries)                                # (B, M, 3)
+    return {"z0": refiner.to_state(torch.from_numpy(lp.z0)),                     # (B, M, C[+3])
+            "z1": refiner.to_state(torch.from_numpy(lp.z1),
+                                   torch.from_numpy(lp.fine_queries) - anchors),  # (B, M, C[+3])
+            "images": torch.from_numpy(lp.images), "anchors": anchors}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--ckpt", default="data_samples/checkpoints/refiner_classroom.pt")
-    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt")
-    parser.add_argument("--data", default="runs/pairs-classroom-s0")
+    parser.add_argument("--refiner", default="data_samples/checkpoints/refiner_classroom.pt",
+                        help="refiner checkpoint")
+    parser.add_argument("--vae", default="data_samples/checkpoints/vae_classroom.pt", help="VAE checkpoint")
+    parser.add_argument("--data", default="runs/pairs-classroom-s0", help="pair folder")
     args = parser.parse_args()
 
     vae, _ = build_vae_from_checkpoint(args.vae)
-    refiner, payload = build_refiner_from_checkpoint(args.ckpt, vae)
+    refiner, payload = build_refiner_from_checkpoint(args.refiner, vae)
     cfg = payload["train_config"]
     lp = encode_pairs(vae, args.data, "heldout", cfg["strategy"], seed=cfg["match_seed"], progress=False)
-    batch = _batch(lp, np.arange(len(lp)), refiner, "cpu")
+    batch = flow_states(lp, refiner)
     c = refiner.latent_channels   # the token channels of the state (anchor offsets excluded)
     images = batch["images"]
     coarse = float((batch["z0"] - batch["z1"])[..., :c].pow(2).mean())
@@ -56,14 +66,15 @@ def main() -> None:
     print("2. mean |gate| per block: self-attention, cross-attention, FFN")
     with torch.no_grad():
         t = torch.rand(64, generator=torch.Generator().manual_seed(0))
-        c = refiner.dit.time_mlp(timestep_features(t, refiner.dit.time_dim))    # (T, W)
+        features = timestep_features(t, refiner.dit.time_dim, scale=refiner.dit.time_scale)
+        c = refiner.dit.time_mlp(features)                                      # (T, W)
         for i, block in enumerate(refiner.dit.blocks):
             gates = block.modulation(F.silu(c)).chunk(9, dim=-1)[2::3]           # 3 × (T, W)
             print(f"   block {i}: " + "  ".join(f"{float(g.abs().mean()):.3f}" for g in gates))
 
         prompt = refiner.encode_images(images, batch["anchors"])
     for label, x in (("patch tokens", prompt.tokens), ("pixel-aligned token features", prompt.pixel)):
-        if x is not None:   # (B, P, D) / (B, M, F)
+        if x is not None and len(x) > 1:   # (B, P, D) / (B, M, F); a spread needs two images
             print(f"3. {label}: std across images {float(x.std(0).mean()):.4f}, "
                   f"overall std {float(x.std()):.4f}")
 
