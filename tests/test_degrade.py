@@ -77,3 +77,52 @@ def test_noise_changes_with_seed(gear):
 def test_unknown_degradation():
     with pytest.raises(ValueError, match="sparse_view"):
         degrade("blur", None)
+
+
+# ---------------------------------------------------------------------------- thin or open input
+def _thin_tube(radius: float = 0.005):
+    """A tube of length 1, by default of radius 0.005: thinner than every degradation grid."""
+    import trimesh
+    return trimesh.creation.cylinder(radius=radius, height=1.0, sections=16)
+
+
+@pytest.mark.parametrize("name", ["sparse_view", "lowres"])
+def test_a_part_thinner_than_the_grid_gets_a_message_that_says_so(name):
+    from dg3dlab.data.degrade import NothingLeftError
+    from dg3dlab.geometry.grid import EmptySurfaceError
+
+    with pytest.raises(NothingLeftError) as err:
+        degrade(name, _thin_tube())
+    msg = str(err.value)
+    assert isinstance(err.value, EmptySurfaceError)      # callers that skip empty surfaces still do
+    assert "thinner than" in msg and "of the unit box" in msg and "--method taubin" in msg
+    assert "field spans" not in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("radius, grid", [(0.005, "carving grid"), (0.012, "reconstruction grid")])
+def test_sparse_view_says_which_grid_lost_the_part(radius, grid):
+    # 0.005: between the carving samples; 0.012: carved, then averaged and blurred away
+    with pytest.raises(ValueError, match=f"thinner than the {grid}"):
+        degrade("sparse_view", _thin_tube(radius))
+
+
+def test_an_open_sheet_is_called_open():
+    import trimesh
+
+    box = trimesh.creation.box()
+    box.update_faces(box.face_normals[:, 2] < 0.5)        # no top face: a hole in the surface
+    box.apply_scale([1.0, 1.0, 0.02])
+    with pytest.raises(ValueError, match="the mesh is open"):
+        degrade("sparse_view", box)
+
+
+def test_cli_degrade_of_a_thin_tube_exits_2_with_one_line(tmp_path, capsys):
+    from dg3dlab.cli import main
+
+    path = tmp_path / "tube.stl"
+    _thin_tube().export(path)
+    assert main(["degrade", str(path), "-o", str(tmp_path / "out.obj")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dg3dlab: error: sparse_view left nothing to mesh")
+    assert "thinner than the carving grid" in err[0] and "field spans" not in err[0]
+    assert not (tmp_path / "out.obj").exists()

@@ -316,3 +316,76 @@ def test_csg_operators():
     su = ops.smooth_union(a, b, 0.1)
     assert np.all(su <= np.minimum(a, b) + 1e-7)
     np.testing.assert_array_equal(ops.smooth_union(a, b, 0.0), np.minimum(a, b))
+
+
+def _surface_samples_of_revolution(r_of_t, h_of_t, n: int, seed: int) -> np.ndarray:
+    """Dense points on a surface of revolution about y traced by the meridian (r(t), h(t))."""
+    rng = np.random.default_rng(seed)
+    t, phi = rng.uniform(0, 1, n), rng.uniform(0, 2 * np.pi, n)
+    r = r_of_t(t)
+    return np.stack([r * np.cos(phi), h_of_t(t), r * np.sin(phi)], 1)
+
+
+def test_ellipsoid_is_exact_near_the_surface_and_a_bound_beyond():
+    radii = np.array([0.3, 0.12, 0.2])
+    p = _pts(1500, seed=4)
+    P = np.stack(p, 1)
+    d = ops.ellipsoid(p, radii, band=10.0)            # exact everywhere
+    u = np.random.default_rng(5).normal(size=(500_000, 3))
+    surface = radii * u / np.linalg.norm(u, axis=1, keepdims=True)
+    dist, _ = cKDTree(surface).query(P)
+    inside = np.sum((P / radii) ** 2, axis=1) < 1
+    assert np.all((d < 0) == inside)
+    np.testing.assert_allclose(np.abs(d), dist, atol=4e-3)   # the samples' own spacing
+    # a sphere is an ellipsoid with equal axes: closed form
+    np.testing.assert_allclose(ops.ellipsoid(p, (0.2, 0.2, 0.2)), np.linalg.norm(P, axis=1) - 0.2, atol=2e-6)
+    # with the default band: the same inside and near, a 1-Lipschitz lower bound farther out
+    near = ops.ellipsoid(p, radii)
+    far = d >= 0.1
+    np.testing.assert_allclose(near[~far], d[~far], atol=1e-6)
+    assert np.all(near[far] <= d[far] + 1e-6) and np.all(near[far] >= 0.1 - 1e-6)
+    q = tuple(c + 0.01 for c in p)
+    assert np.max(np.abs(ops.ellipsoid(q, radii) - near) / np.sqrt(3 * 0.01 ** 2)) <= 1 + 1e-4
+
+
+def test_capped_cone_matches_brute_force_distance():
+    r0, r1, hh = 0.3, 0.1, 0.25
+    p = _pts(1500, seed=6)
+    P = np.stack(p, 1)
+    side = _surface_samples_of_revolution(lambda t: r0 + (r1 - r0) * t, lambda t: -hh + 2 * hh * t, 300_000, 7)
+    caps = [_surface_samples_of_revolution(lambda t, r=r: r * np.sqrt(t), lambda t, y=y: np.full_like(t, y), 120_000, 8)
+            for r, y in ((r0, -hh), (r1, hh))]
+    dist, _ = cKDTree(np.concatenate([side, *caps])).query(P)
+    d = ops.capped_cone(p, r0, r1, hh)
+    rad = np.hypot(P[:, 0], P[:, 2])
+    inside = (np.abs(P[:, 1]) < hh) & (rad < r0 + (r1 - r0) * (P[:, 1] + hh) / (2 * hh))
+    assert np.all((d < 0) == inside)
+    np.testing.assert_allclose(np.abs(d), dist, atol=3e-3)
+    # r1 == r0 is the capped cylinder
+    np.testing.assert_allclose(ops.capped_cone(p, 0.2, 0.2, hh), ops.capped_cylinder(p, 0.2, hh), atol=1e-6)
+
+
+def test_rotation_matrix_rotate_and_mirror():
+    p = _pts(seed=9)
+    m = ops.rotation_matrix((0.3, -1.1, 2.0))
+    np.testing.assert_allclose(m @ m.T, np.eye(3), atol=1e-12)
+    assert np.isclose(np.linalg.det(m), 1.0)
+    # rotating the object by m: the query frame is m.T @ p
+    np.testing.assert_allclose(np.stack(ops.rotate(p, m), 1), np.stack(p, 1) @ m, atol=1e-6)
+    np.testing.assert_allclose(np.stack(ops.rotate(p, ops.rotation_matrix((0.7, 0, 0))), 1),
+                               np.stack(ops.rotate_x(p, 0.7), 1), atol=1e-6)
+    # a fold makes an off-centre sphere and its mirror image
+    d = ops.sphere(ops.mirror(p, "x"), 0.1, center=(0.25, 0.0, 0.0))
+    P = np.stack(p, 1)
+    both = np.minimum(np.linalg.norm(P - [0.25, 0, 0], axis=1), np.linalg.norm(P + [0.25, 0, 0], axis=1)) - 0.1
+    np.testing.assert_allclose(d, both, atol=1e-6)
+
+
+def test_smooth_intersection_is_a_rounded_intersection():
+    a = np.linspace(-0.3, 0.3, 61, dtype=np.float32)
+    b = a[::-1].copy()
+    si = ops.smooth_intersection(a, b, 0.1)
+    assert np.all(si >= np.maximum(a, b) - 1e-7)
+    np.testing.assert_array_equal(ops.smooth_intersection(a, b, 0.0), np.maximum(a, b))
+    far = np.abs(a - b) > 0.1
+    np.testing.assert_allclose(si[far], np.maximum(a, b)[far], atol=1e-7)

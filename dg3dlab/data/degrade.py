@@ -18,7 +18,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from dg3dlab.geometry.grid import marching_cubes
+from dg3dlab.core.errors import MeshError
+from dg3dlab.geometry.grid import EmptySurfaceError, marching_cubes
 from dg3dlab.geometry.sdf import MeshSDF, SDFFunction
 
 # (axis, camera on the + side?) for the views used by the sparse-view reconstruction: the four
@@ -45,6 +46,28 @@ class SparseViewParams:
     output_resolution: int = 40
     blur_sigma: float = 1.25
     views: tuple[tuple[int, bool], ...] = field(default=SPARSE_VIEWS)
+
+
+class NothingLeftError(EmptySurfaceError, MeshError):
+    """A degradation left no surface to mesh: every part of the input is thinner than the
+    degradation's grid, or the mesh is open and encloses no volume. (An
+    :class:`EmptySurfaceError`, so callers that skip empty surfaces skip it too.)"""
+
+
+def nothing_left(method: str, fine: trimesh.Trimesh, cell: float, where: str) -> NothingLeftError:
+    """The one-line error for a ``method`` whose grid (cells of ``cell`` unit-box units) kept
+    nothing of ``fine``: says why and what to try, without quoting field values."""
+    merged = fine.copy()
+    merged.merge_vertices()                # files such as STL repeat every vertex per face
+    _, uses = np.unique(merged.edges_sorted, axis=0, return_counts=True)
+    if (uses == 1).any():                  # a boundary edge: the surface has a hole
+        why = (f"the mesh is open (not watertight) and what it encloses is thinner than the {where} "
+               f"(cells of {cell:.3g} of the unit box), so there is no inside to rebuild")
+    else:
+        why = (f"every part of the mesh is thinner than the {where} (cells of {cell:.3g} of the unit box; "
+               f"parts thinner than about {2 * cell:.2g} vanish)")
+    return NothingLeftError(f"{method} left nothing to mesh: {why}; --method taubin or --method decimate "
+                            f"keep thin parts")
 
 
 def _cell_centres(resolution: int, extent: float) -> np.ndarray:
@@ -115,6 +138,8 @@ def sparse_view_reconstruction(fine: trimesh.Trimesh, sdf: SDFFunction | None = 
     sdf = sdf or MeshSDF(fine)
     grid = sdf_on_cells(sdf, p.view_resolution, p.extent)
     cell = p.extent / p.view_resolution
+    if not (grid < 0).any():
+        raise nothing_left("sparse_view", fine, cell, "carving grid")
     depths = []
     for axis, positive_side in p.views:
         d = depth_map(grid, axis, positive_side)
@@ -126,6 +151,8 @@ def sparse_view_reconstruction(fine: trimesh.Trimesh, sdf: SDFFunction | None = 
     r = p.output_resolution
     soft = occupied.reshape(r, f, r, f, r, f).mean(axis=(1, 3, 5))
     soft = ndimage.gaussian_filter(soft, p.blur_sigma, mode="constant")
+    if not soft.max() > 0.5:
+        raise nothing_left("sparse_view", fine, p.extent / p.output_resolution, "reconstruction grid")
     pad = 2
     soft = np.pad(soft, pad)
     h = p.extent / r
@@ -164,6 +191,8 @@ def lowres_remesh(fine: trimesh.Trimesh, sdf: SDFFunction | None = None, seed: i
     sdf = sdf or MeshSDF(fine)
     grid = np.pad(sdf_on_cells(sdf, resolution, extent), 1, constant_values=1.0)
     h = extent / resolution
+    if not (grid < 0).any():
+        raise nothing_left("lowres", fine, h, "re-meshing grid")
     return marching_cubes(grid, 0.0, extent / 2 - h / 2 + h)
 
 

@@ -41,9 +41,11 @@ __all__ = [
     "length3",
     # 3-D primitives
     "sphere",
+    "ellipsoid",
     "box",
     "round_box",
     "capped_cylinder",
+    "capped_cone",
     "torus",
     "capsule",
     "hex_prism",
@@ -64,6 +66,7 @@ __all__ = [
     "subtraction",
     "smooth_union",
     "smooth_subtraction",
+    "smooth_intersection",
     "rounded",
     "onion",
     # transforms / domain helpers
@@ -71,6 +74,9 @@ __all__ = [
     "rotate_x",
     "rotate_y",
     "rotate_z",
+    "rotate",
+    "rotation_matrix",
+    "mirror",
     "swap_to_axis",
     "polar_repeat",
     "repeat_limited",
@@ -111,6 +117,40 @@ def sphere(p: Vec3, radius: float, center: Sequence[float] = (0.0, 0.0, 0.0)) ->
     return length3(x - center[0], y - center[1], z - center[2]) - radius
 
 
+def ellipsoid(p: Vec3, radii: Sequence[float], center: Sequence[float] = (0.0, 0.0, 0.0),
+              band: float = 0.1, iterations: int = 10) -> np.ndarray:
+    """Axis-aligned ellipsoid with semi-axes ``radii`` around ``center``. Exact inside and up to
+    ``band`` outside; farther out ``max(b, band)`` with the 1-Lipschitz lower bound
+    ``b = (|p / radii| - 1) * min(radii)``, so the field stays continuous and 1-Lipschitz.
+
+    The closest point solves ``sum_i (a_i y_i / (t + a_i^2))^2 = 1`` for ``t``; Newton's method
+    starts at the lower bound ``max_i (a_i |y_i| - a_i^2)``, where the left side is convex and
+    decreasing, so the iterates rise monotonically to the root (10 steps reach float32
+    precision for axis ratios up to ~4)."""
+    a = [float(r) for r in radii]
+    q = [p[k] - center[k] for k in range(3)]
+    a_min = min(a)
+    k0 = length3(q[0] * (1.0 / a[0]), q[1] * (1.0 / a[1]), q[2] * (1.0 / a[2]))
+    bound = ((k0 - 1.0) * a_min).astype(np.float32)
+    flat = bound.reshape(-1)
+    out = flat.copy()
+    idx = np.nonzero(flat < band)[0]
+    # |y| in the first octant, nudged off the coordinate planes so every term keeps its pole
+    y = [np.maximum(np.abs(np.reshape(q[k], -1)[idx]).astype(np.float64), 1e-7 * a_min) for k in range(3)]
+    a2 = [r * r for r in a]
+    ay2 = [(a[k] * y[k]) ** 2 for k in range(3)]
+    t = np.maximum(np.maximum(a[0] * y[0] - a2[0], a[1] * y[1] - a2[1]), a[2] * y[2] - a2[2])
+    for _ in range(iterations):
+        inv = [1.0 / (t + a2[k]) for k in range(3)]
+        f = [ay2[k] * inv[k] * inv[k] for k in range(3)]
+        slope = f[0] * inv[0] + f[1] * inv[1] + f[2] * inv[2]     # -F'(t) / 2
+        t = t + (f[0] + f[1] + f[2] - 1.0) / (2.0 * slope)
+    dist = np.sqrt(sum((y[k] * t / (t + a2[k])) ** 2 for k in range(3)))  # |y - closest point|
+    sel = flat[idx]
+    out[idx] = np.where(sel < 0.0, -dist, np.maximum(sel, np.minimum(dist, band)))
+    return out.reshape(bound.shape)
+
+
 def box(p: Vec3, half: Sequence[float], center: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
     """Axis-aligned box with half-extents ``half = (hx, hy, hz)`` around ``center``. Exact."""
     qx = np.abs(p[0] - center[0]) - half[0]
@@ -138,6 +178,17 @@ def capped_cylinder(
     dr = length2(a, b) - radius
     dh = np.abs(h) - half_height
     return np.minimum(np.maximum(dr, dh), 0.0) + length2(_pos(dr), _pos(dh))
+
+
+def capped_cone(
+    p: Vec3, r_bottom: float, r_top: float, half_height: float,
+    center: Sequence[float] = (0.0, 0.0, 0.0), axis: str = "y",
+) -> np.ndarray:
+    """Truncated cone along ``axis``: radius ``r_bottom`` at ``-half_height``, ``r_top`` at
+    ``+half_height`` (either may be 0). Exact: the revolved :func:`trapezoid2`, whose mirror
+    half lies farther from every ``r >= 0`` point than its own half."""
+    r, h = revolve(translate(p, center), axis)
+    return trapezoid2(r, h, r_bottom, r_top, half_height)
 
 
 def torus(
@@ -337,6 +388,11 @@ def smooth_subtraction(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
     return -smooth_union(-a, b, k)
 
 
+def smooth_intersection(a: np.ndarray, b: np.ndarray, k: float) -> np.ndarray:
+    """Intersection of ``a`` and ``b`` with a smooth convex round of radius ``k`` (bound)."""
+    return -smooth_union(-a, -b, k)
+
+
 def rounded(d: np.ndarray, radius: float) -> np.ndarray:
     """Inflate a solid by ``radius`` (rounds convex edges). Exact if ``d`` is."""
     return d - radius
@@ -378,6 +434,29 @@ def rotate_z(p: Vec3, angle: float) -> Vec3:
     """Query frame that rotates the object by ``angle`` (radians, right-handed) about z."""
     x, y = _rot(p[0], p[1], angle)
     return (x, y, p[2])
+
+
+def rotation_matrix(angles: Sequence[float]) -> np.ndarray:
+    """(3, 3) float64 rotation by ``angles = (ax, ay, az)`` radians about x, then y, then z
+    (right-handed, applied to the object): ``R = Rz @ Ry @ Rx``."""
+    (cx, cy, cz), (sx, sy, sz) = np.cos(angles), np.sin(angles)
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    return np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]]) @ ry @ rx
+
+
+def rotate(p: Vec3, matrix: np.ndarray) -> Vec3:
+    """Query frame that rotates the object by the (3, 3) rotation ``matrix`` (object point
+    ``x`` goes to ``matrix @ x``): returns ``matrix.T @ p``. Isometry."""
+    m = [[float(v) for v in row] for row in np.asarray(matrix, dtype=np.float64)]
+    return tuple(m[0][k] * p[0] + m[1][k] * p[1] + m[2][k] * p[2] for k in range(3))  # type: ignore[return-value]
+
+
+def mirror(p: Vec3, axes: str = "x") -> Vec3:
+    """Fold space at the coordinate planes of ``axes`` (e.g. ``"x"``, ``"xz"``): an object drawn
+    on the positive side becomes mirror-symmetric. Exact for an object lying on that side,
+    a 1-Lipschitz bound (never above the distance) for one that crosses the plane."""
+    return tuple(np.abs(c) if "xyz"[k] in axes else c for k, c in enumerate(p))  # type: ignore[return-value]
 
 
 def swap_to_axis(p: Vec3, axis: str) -> Vec3:

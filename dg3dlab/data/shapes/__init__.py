@@ -25,6 +25,15 @@ wheel          chevron tread + centre groove (~0.029), sidewall ribs, rim dish, 
 Counts (teeth, flutes, ribs, dimples, fins) follow from the drawn sizes and spacings, so
 they grow when ``detail_scale`` shrinks the detail.
 
+Composed shapes
+---------------
+Beside the families, ``make_shape("composed", seed)`` (or :func:`composed_shape`) draws a
+random CSG program: primitives, booleans, smooth blends, mirror symmetry, arrays and detail
+operators at the same 2-5 % scale (:mod:`dg3dlab.data.shapes.composed`, ``docs/data.md``).
+``Shape.params["program"]`` is the whole program as JSON and :func:`shape_from_program`
+rebuilds the shape from it. ``"composed"`` is in ``GENERATORS`` but not in ``FAMILIES``, so
+everything that cycles through the families is unchanged.
+
 Frame and size
 --------------
 * ``+y`` is up: objects stand on their base along y. The front faces ``+z`` (the prompt
@@ -62,10 +71,12 @@ from dg3dlab.data.shapes._common import _Draw
 from dg3dlab.data.shapes.blocks import (_Crate, _draw_crate, _draw_gear, _draw_heat_sink,
                                         _draw_studded_brick, _draw_wheel, _Gear, _HeatSink,
                                         _StuddedBrick, _Wheel)
+from dg3dlab.data.shapes.composed import _Composed, _draw_composed, composed_program
 from dg3dlab.data.shapes.turned import (_Barrel, _Bolt, _draw_barrel, _draw_bolt, _draw_golf_ball,
                                         _draw_mug, _draw_vase, _GolfBall, _Mug, _Vase)
 
-__all__ = ["FAMILIES", "Shape", "make_shape", "random_shape"]
+__all__ = ["FAMILIES", "COMPOSED", "GENERATORS", "Shape", "make_shape", "random_shape", "composed_shape",
+           "composed_program", "shape_from_program"]
 
 FAMILIES: tuple[str, ...] = (
     "vase",
@@ -79,6 +90,11 @@ FAMILIES: tuple[str, ...] = (
     "crate",
     "wheel",
 )
+
+COMPOSED = "composed"
+"""The generator of random CSG programs (:mod:`dg3dlab.data.shapes.composed`); not a family."""
+GENERATORS: tuple[str, ...] = FAMILIES + (COMPOSED,)
+"""Everything :func:`make_shape` draws: the ten families and the composed generator."""
 
 _CHUNK = 1 << 16  # points per evaluation chunk (keeps temporaries in cache)
 _MAX_DETAIL_SCALE = 2.0
@@ -110,7 +126,7 @@ class Shape:
 
     def _evaluate(self, points: np.ndarray, fine: bool) -> np.ndarray:
         if self.family not in _FAMILY_TABLE:
-            raise ValueError(_unknown_family_message(self.family, FAMILIES))
+            raise ValueError(_unknown_family_message(self.family, GENERATORS))
         pts = np.asarray(points, dtype=np.float32)
         if pts.shape[-1] != 3:
             raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
@@ -126,10 +142,11 @@ class Shape:
 
 
 def make_shape(family: str, seed: int | np.random.Generator, detail_scale: float = 1.0) -> Shape:
-    """Draw one ``family`` object from ``seed`` (an int or a ``np.random.Generator``, which
-    is advanced). ``detail_scale`` (0 < s <= 2) multiplies the fine-detail sizes."""
+    """Draw one ``family`` object (or a ``"composed"`` one) from ``seed`` (an int or a
+    ``np.random.Generator``, which is advanced). ``detail_scale`` (0 < s <= 2) multiplies the
+    fine-detail sizes."""
     if family not in _FAMILY_TABLE:
-        raise ValueError(_unknown_family_message(family, FAMILIES))
+        raise ValueError(_unknown_family_message(family, GENERATORS))
     s = float(detail_scale)
     if not (math.isfinite(s) and 0.0 < s <= _MAX_DETAIL_SCALE):
         raise ValueError(f"detail_scale must be in (0, {_MAX_DETAIL_SCALE}], got {detail_scale!r}")
@@ -150,10 +167,24 @@ def random_shape(
         raise ValueError("families must not be empty")
     for f in fams:
         if f not in _FAMILY_TABLE:
-            raise ValueError(_unknown_family_message(f, FAMILIES))
+            raise ValueError(_unknown_family_message(f, GENERATORS))
     rng = np.random.default_rng(seed)
     family = fams[int(rng.integers(len(fams)))]
     return make_shape(family, rng, detail_scale)
+
+
+def composed_shape(seed: int | np.random.Generator, detail_scale: float = 1.0) -> Shape:
+    """A composed shape (random CSG program, :mod:`dg3dlab.data.shapes.composed`) drawn from
+    ``seed``; the same as ``make_shape("composed", seed, detail_scale)``."""
+    return make_shape(COMPOSED, seed, detail_scale)
+
+
+def shape_from_program(program: dict, detail_scale: float = 1.0) -> Shape:
+    """Rebuild a composed shape from its recorded program (``shape.params["program"]``)."""
+    s = float(detail_scale)
+    if not (math.isfinite(s) and 0.0 < s <= _MAX_DETAIL_SCALE):
+        raise ValueError(f"detail_scale must be in (0, {_MAX_DETAIL_SCALE}], got {detail_scale!r}")
+    return Shape(family=COMPOSED, params={"program": program, "detail_scale": s})
 
 
 def _unknown_family_message(name: str, valid: Sequence[str]) -> str:
@@ -174,5 +205,6 @@ _FAMILY_TABLE: dict[str, tuple[Callable[[_Draw], None], Callable[[dict], Callabl
     "barrel": (_draw_barrel, _Barrel),
     "crate": (_draw_crate, _Crate),
     "wheel": (_draw_wheel, _Wheel),
+    COMPOSED: (_draw_composed, _Composed),
 }
-assert tuple(_FAMILY_TABLE) == FAMILIES
+assert tuple(_FAMILY_TABLE) == GENERATORS
