@@ -33,10 +33,6 @@ from dg3dlab.refiner.sampling import sample_latents
 from dg3dlab.refiner.toy import ToyConfig, sample_pairs, train_toy
 from dg3dlab.vae.autoencoding import decode_mesh
 
-COMMITTED_ABLATION = Path(__file__).resolve().parent.parent / "results" / "ablation-paper" / "ablation.json"
-"""The committed paper-protocol ablation summary (notebook 06), the default of the 06 checks."""
-
-
 @dataclass(frozen=True)
 class CheckResult:
     """The verdict of one check: ``passed``, a one-line ``message`` and the ``prompt`` it is about
@@ -323,10 +319,11 @@ def check_05_flipped_prompt(answer, refiner=None, state=None, prompt=None, ancho
 def _per_seed(summary, metric: str, rows) -> tuple[np.ndarray, np.ndarray]:
     """The per-seed values of ``metric`` for the two ``rows`` of an ablation summary (dict or file)."""
     if not isinstance(summary, Mapping):
-        path = Path(COMMITTED_ABLATION if summary is None else summary)
-        # An installed (not editable) package has no results/ beside it: say where to point instead.
-        _need(path.is_file(), f"no ablation summary at {path}; pass summary= the ablation.json of a "
-              "committed results/ablation-* folder or of your own `dg3dlab ablate` run")
+        where = ("pass summary= the ablation.json of a committed results/ablation-* folder (notebook 06 "
+                 "names it) or of your own `dg3dlab ablate` run")
+        _need(summary is not None, f"no ablation summary given; {where}")
+        path = Path(summary)
+        _need(path.is_file(), f"no ablation summary at {path}; {where}")
         summary = json.loads(path.read_text())
     by_name = {r["name"]: r for r in summary["rows"]}
     _need(len(rows) == 2 and all(r in by_name for r in rows), f"rows must name two rows of the summary, got {rows}")
@@ -337,9 +334,9 @@ def _per_seed(summary, metric: str, rows) -> tuple[np.ndarray, np.ndarray]:
 @_check("06.1 is a difference real?")
 def check_06_ttest(answer, summary=None, metric: str = "fd", rows=("full", "no-tm")):
     """Checks ``answer`` = the p-value of a two-sample t-test between the per-seed ``metric`` values
-    of two ablation rows (default: FD of ``full`` and ``no-tm`` in the committed paper-protocol
-    ``ablation.json``): recomputed with ``scipy.stats.ttest_ind``; Student's or Welch's p within
-    0.001 + 2 %."""
+    of two ablation rows (default: FD of ``full`` and ``no-tm``) of ``summary``, an ``ablation.json``
+    path or its dict (notebook 06 passes the committed paper-protocol one): recomputed with
+    ``scipy.stats.ttest_ind``; Student's or Welch's p within 0.001 + 2 %."""
     got = _number(answer, "a p-value, a number in [0, 1]", 0, 1)
     a, b = _per_seed(summary, metric, rows)
     student, welch = (float(stats.ttest_ind(a, b, equal_var=eq).pvalue) for eq in (True, False))
@@ -353,8 +350,9 @@ def check_06_ttest(answer, summary=None, metric: str = "fd", rows=("full", "no-t
 @_check("06.1 how large must it be?")
 def check_06_min_difference(answer, summary=None, metric: str = "fd", rows=("full", "no-tm"), alpha: float = 0.05):
     """Checks ``answer`` = the smallest difference of means that a two-sided two-sample t-test at
-    level ``alpha`` calls significant, given the two rows' per-seed spread:
-    t_{1−α/2, n₁+n₂−2} · s_pooled · √(1/n₁ + 1/n₂) (or Welch's form), within 10 %."""
+    level ``alpha`` calls significant, given the per-seed spread of two rows of ``summary`` (as
+    :func:`check_06_ttest`): t_{1−α/2, n₁+n₂−2} · s_pooled · √(1/n₁ + 1/n₂) (or Welch's form),
+    within 10 %."""
     got = _number(answer, f"a difference of means in {metric} units, a number > 0", 1e-12)
     a, b = _per_seed(summary, metric, rows)
     (n1, s1), (n2, s2) = (len(a), a.var(ddof=1)), (len(b), b.var(ddof=1))

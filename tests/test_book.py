@@ -111,6 +111,22 @@ def test_page_has_title_figures_and_fetches_nothing(book, nb):
         assert "<math" in page, "the notebook's math is not rendered as MathML"
 
 
+OUTPUT_PX = 818   # a notebook output's width in JupyterLab at 1280 px with the file browser open (scroll bar beside)
+
+
+@pytest.mark.slow
+@needs_egl
+@pytest.mark.parametrize("nb", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_every_picture_fits_a_laptop_screen(book, nb):
+    # A wider picture is scaled down in the lab, its text with it (docs/notebooks.md);
+    # tests/test_live_lab.py measures the live layout, 3-D views included.
+    page = (book / f"{nb.stem}.html").read_text(encoding="utf-8")
+    sources = re.findall(r"""<img\b[^>]*\bsrc=["']data:image/png;base64,([^"']+)["']""", page)
+    assert sources, "no picture"
+    widths = [Image.open(io.BytesIO(base64.b64decode(src))).size[0] for src in sources]
+    assert max(widths) <= OUTPUT_PX, f"picture widths {widths} px: wider than a {OUTPUT_PX}-px output"
+
+
 def _picture(src: str) -> np.ndarray:
     """RGB of a data: URI image, composited on white."""
     assert src.startswith("data:image/"), src[:80]

@@ -158,6 +158,9 @@ def test_check_result_prints_one_line_and_is_true_only_when_passed():
 def test_a_missing_summary_says_where_to_point_instead_of_raising(tmp_path):
     result = course.check_06_ttest(0.01, summary=tmp_path / "missing.json")
     assert not result and "missing.json" in result.message and "pass summary=" in result.message
+    for check in (course.check_06_ttest, course.check_06_min_difference):   # no default in the repo tree
+        result = check(0.01)
+        assert not result and "no ablation summary given" in result.message and "pass summary=" in result.message
 
 
 def test_a_check_reports_an_error_of_its_own_inputs_instead_of_raising(tmp_path):

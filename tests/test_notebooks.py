@@ -50,6 +50,20 @@ def test_notebook_plots_into_headless_safe_output_widgets(notebook):
     assert not re.search(r"clear_output\(\s*wait\s*=\s*True", code), notebook.name
 
 
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=NB_IDS)
+def test_notebook_figures_fit_a_laptop_screen(notebook):
+    # JupyterLab at 1280 px with the file browser open has 818–833 px for an output; a wider
+    # picture is scaled down with its text (tests/test_live_lab.py measures it in a live lab).
+    code = "".join(c["source"] if isinstance(c["source"], str) else "".join(c["source"])
+                   for c in json.loads(notebook.read_text(encoding="utf-8"))["cells"]
+                   if c["cell_type"] == "code")
+    widths = [float(w) for w in re.findall(r"figsize=\(\s*([0-9.]+)\s*[,*]", code)]
+    assert all(w <= 8.0 for w in widths), f"{notebook.name}: figure widths {widths} in (≤ 8 at 100 dpi)"
+    assert not re.search(r"figsize=\(\s*[0-9.]+\s*\*", code), f"{notebook.name}: a width that grows with a count"
+    views = [int(w) for w in re.findall(r"window_size=\(\s*(\d+)", code)]
+    assert all(w <= 800 for w in views), f"{notebook.name}: 3-D view widths {views} px (≤ 800)"
+
+
 def test_widget_output_passes_output_through_when_headless(monkeypatch, capsys):
     from dg3dlab.viz import viewer
 
@@ -72,13 +86,18 @@ def test_pick_backend_is_static_under_smoke_and_static_flags(monkeypatch):
 
     monkeypatch.setattr(viewer, "_in_ipykernel", lambda: True)        # as if inside a live kernel
     monkeypatch.delenv("PYTEST_CURRENT_TEST", raising=False)
+    monkeypatch.delenv("DG3DLAB_VIEWER", raising=False)
     monkeypatch.setenv("JPY_SESSION_NAME", "/lab/notebook.ipynb")
-    monkeypatch.setenv("DG3DLAB_VIEWER", "k3d")
     for flag in ("DG3DLAB_SMOKE", "DG3DLAB_STATIC"):
         monkeypatch.setenv(flag, "1")
         assert viewer.pick_backend() == "static"
         monkeypatch.delenv(flag)
     assert viewer.pick_backend() == "k3d"
+    monkeypatch.setenv("DG3DLAB_VIEWER", "k3d")      # a live lab in smoke mode (tests/test_live_lab.py)
+    monkeypatch.setenv("DG3DLAB_SMOKE", "1")
+    assert viewer.pick_backend() == "k3d"
+    monkeypatch.setenv("DG3DLAB_STATIC", "1")        # ... but DG3DLAB_STATIC=1 wins over any choice
+    assert viewer.pick_backend() == "static"
 
 
 def test_pick_backend_rules(monkeypatch):

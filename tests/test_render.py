@@ -343,25 +343,26 @@ def test_viewer_imports_without_pyvista_or_k3d():
 
 def test_k3d_view_draws_glyphs_as_points_and_lines(monkeypatch):
     """The live backend: one k3d plot; glyph meshes become k3d points / lines big enough to see;
-    a pale ghost is darkened; ``webgl`` (the retired viewer's name) still means k3d."""
+    a pale ghost is darkened, and its legend swatch is the light grey it shows on white, not the
+    black of the links."""
     from dg3dlab.viz import viewer
     from dg3dlab.viz.glyphs import links_mesh, points_mesh
 
     monkeypatch.setattr(viewer, "_in_ipykernel", lambda: True)
     monkeypatch.delenv("PYTEST_CURRENT_TEST", raising=False)
-    for flag in ("DG3DLAB_SMOKE", "DG3DLAB_STATIC"):
+    for flag in ("DG3DLAB_SMOKE", "DG3DLAB_STATIC", "DG3DLAB_VIEWER"):
         monkeypatch.delenv(flag, raising=False)
     monkeypatch.setenv("JPY_SESSION_NAME", "/lab/notebook.ipynb")
-    monkeypatch.setenv("DG3DLAB_VIEWER", "webgl")
     assert viewer.pick_backend() == "k3d"
-    monkeypatch.delenv("DG3DLAB_VIEWER")
-    assert viewer.pick_backend() == "k3d"
+    monkeypatch.setenv("DG3DLAB_VIEWER", "webgl")                   # the retired viewer's name
+    with pytest.raises(ValueError, match="DG3DLAB_VIEWER='webgl'"):
+        viewer.pick_backend()
     monkeypatch.setattr(viewer, "_in_ipykernel", lambda: False)      # build, display nothing
 
     rng = np.random.default_rng(0)
     pts = rng.uniform(-0.5, 0.5, (50, 3))
     view = viewer.show([trimesh.creation.icosphere(2, radius=0.5), points_mesh(pts, 0.006),
-                        links_mesh(pts, pts + 0.05, 0.002)], backend="webgl", layout="overlay",
+                        links_mesh(pts, pts + 0.05, 0.002)], backend="k3d", layout="overlay",
                        colors=["lightgrey", "royalblue", "black"], opacity=[0.35, 1.0, 1.0],
                        labels=["surface", "points", "links"])
     assert isinstance(view, viewer.K3DView)
@@ -373,11 +374,38 @@ def test_k3d_view_draws_glyphs_as_points_and_lines(monkeypatch):
     assert lines.indices_type == "segment" and lines.indices.shape == (50, 2)
     grey = [(mesh.color >> s) & 255 for s in (16, 8, 0)]
     assert max(grey) < 0.5 * 211 and mesh.opacity == pytest.approx(0.35)   # lightgrey is 211
+
+    def swatch(label):   # the legend square's colour, as 0–255 RGB
+        text = next(o.text for o in view.plot.objects if type(o).__name__ == "Text2d" and label in o.text)
+        hexa = re.match(r"<span style='color:#([0-9a-f]{6})'>\u25a0</span>", text).group(1)
+        return np.array([int(hexa[i:i + 2], 16) for i in (0, 2, 4)])
+
+    veil = np.array(grey) * 0.35 + 255 * 0.65                        # the ghost composited on white
+    assert np.abs(swatch("surface") - veil).max() <= 1 and swatch("surface").min() > 150
+    assert swatch("links").max() == 0
     assert len(view.plot.camera) == 9 and view.plot.camera_auto_fit is False
     view.close()
     assert view.plot is not None                      # close() keeps a live view alive
     view.dispose()
     assert view.plot is None
+
+
+@pytest.mark.parametrize("window_size", [(780, 300), (700, 450), (500, 400)])
+def test_k3d_view_fits_its_output_and_turns_at_a_readable_rate(window_size):
+    """At most ``window_size`` wide and no wider than its output, clipped to its height (no scroll
+    bar from the canvas's line box), and a 160-px drag turns it by 75°: k3d's orbit controls turn
+    by 2π · camera_rotate_speed · Δx / height."""
+    from dg3dlab.viz.viewer import show
+
+    w, h = window_size
+    view = show([trimesh.creation.box((0.5, 0.4, 0.3)), trimesh.creation.icosphere(2, radius=0.25)],
+                backend="k3d", layout="row", window_size=window_size)
+    plot = view.plot
+    assert (plot.layout.width, plot.layout.max_width, plot.layout.overflow) == ("100%", f"{w}px", "hidden")
+    assert plot.height == h and plot.camera_mode == "orbit"
+    degrees_per_160_px = np.degrees(2 * np.pi * plot.camera_rotate_speed * 160 / h)
+    assert degrees_per_160_px == pytest.approx(75.0)
+    view.dispose()
 
 
 @pytest.mark.parametrize("layout", ["row", "overlay"])

@@ -76,6 +76,12 @@ _BINARY_MAGIC = {
 }
 
 
+def _a_format(ext: str) -> str:
+    """"an OBJ", "a PLY": the format of extension ``ext`` (".obj") with its spoken article."""
+    name = ext.lstrip(".").upper()
+    return f"{'an' if name[:1] in 'AEFHILMNORSX' else 'a'} {name}"
+
+
 def _sniff(path: Path, ext: str) -> None:
     """Reject content that clearly is not a mesh of the claimed format, before trimesh sees it."""
     with open(path, "rb") as f:
@@ -84,7 +90,7 @@ def _sniff(path: Path, ext: str) -> None:
             head += f.read(MAX_PLY_HEADER_BYTES - len(head))
     for magic, what in _BINARY_MAGIC.items():
         if head.startswith(magic):
-            raise NotAMeshError(f"{path}: content is {what}, not a {ext[1:].upper()} mesh")
+            raise NotAMeshError(f"{path}: content is {what}, not {_a_format(ext)} mesh")
     if ext == ".ply" and not head.lstrip().startswith(b"ply"):
         raise NotAMeshError(f"{path}: not a PLY file (missing 'ply' header)")
     if ext == ".glb" and not head.startswith(b"glTF"):
@@ -205,7 +211,7 @@ def _as_single_mesh(loaded, path: Path) -> trimesh.Trimesh:
         if not geoms:
             if any(isinstance(g, trimesh.PointCloud) for g in loaded.geometry.values()):
                 raise NoFacesError(f"{path}: a point cloud without faces, not a surface mesh")
-            raise NotAMeshError(f"{path}: contains no vertices or faces — not a {path.suffix[1:].upper()} mesh")
+            raise NotAMeshError(f"{path}: contains no vertices or faces — not {_a_format(path.suffix)} mesh")
         return trimesh.util.concatenate(geoms) if len(geoms) > 1 else geoms[0]
     if isinstance(loaded, trimesh.PointCloud):
         raise NoFacesError(f"{path}: a point cloud without faces, not a surface mesh")

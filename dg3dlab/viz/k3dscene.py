@@ -1,10 +1,12 @@
 """k3d scenes of trimesh meshes: the live notebook view and the HTML export of
-:mod:`dg3dlab.viz.viewer` (which documents the measurements behind them).
+:mod:`dg3dlab.viz.viewer`.
 
 Meshes become ``k3d.mesh`` (flat shaded, both sides lit), glyphs of :mod:`dg3dlab.viz.glyphs`
 become ``k3d.points`` (lit balls) and ``k3d.lines`` (tubes), never smaller than a fixed share of the
 scene so they can be seen. The camera is the three-quarter view of ``dg3dlab.viz.demo`` (front +z,
-up +y), fitted to the scene, with k3d's orbit controls about the y axis. k3d is imported lazily.
+up +y), fitted to the scene, with k3d's orbit controls about the y axis, slowed so that a drag
+across 160 px turns the view by :data:`TURN_DEG_PER_160_PX`. The view is as wide as asked, or as
+its output where that is narrower, and exactly as tall as asked. k3d is imported lazily.
 """
 
 from __future__ import annotations
@@ -15,14 +17,15 @@ import re
 import numpy as np
 
 from dg3dlab.viz.glyphs import glyph_kind, glyph_points, glyph_segments
-from dg3dlab.viz.palette import text_rgb, to_hex
+from dg3dlab.viz.palette import appearance, text_rgb, to_hex
 
-__all__ = ["THREE_QUARTER_DIR", "scene_plot", "snapshot_html"]
+__all__ = ["THREE_QUARTER_DIR", "TURN_DEG_PER_160_PX", "rotate_speed", "scene_plot", "snapshot_html"]
 
 THREE_QUARTER_DIR = np.array([1.25, 0.95, 1.65]) / np.linalg.norm([1.25, 0.95, 1.65])
 FOV_DEG = 30.0
 MIN_POINT = 0.016     # smallest point diameter, as a share of the scene's bounding-box diagonal
 MIN_LINK = 0.0035     # smallest link tube diameter, likewise
+TURN_DEG_PER_160_PX = 75.0   # a 160-px drag's turn, degrees (k3d's default speed: 360 · 160 / height)
 
 
 def _bounds(vertex_arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -73,20 +76,39 @@ def _drawables(mesh, color, label, opacity, offset, diag) -> list:
                      name=name)]
 
 
-def _plot(height: int):
+def rotate_speed(height: int) -> float:
+    """k3d's ``camera_rotate_speed`` that turns a view ``height`` px tall by
+    :data:`TURN_DEG_PER_160_PX` degrees per 160 px of drag.
+
+    k3d's orbit controls (three.js ``OrbitControls``) turn by 2π · speed · Δx / height radians.
+    """
+    return TURN_DEG_PER_160_PX / 360.0 * float(height) / 160.0
+
+
+def _plot(width: int, height: int):
     import k3d
 
-    return k3d.plot(height=int(height), background_color=0xFFFFFF, grid_visible=False,
+    plot = k3d.plot(height=int(height), background_color=0xFFFFFF, grid_visible=False,
                     camera_auto_fit=False, menu_visibility=False, axes_helper=0.0,
-                    camera_fov=FOV_DEG, camera_mode="orbit", camera_up_axis="y")
+                    camera_fov=FOV_DEG, camera_mode="orbit", camera_up_axis="y",
+                    camera_rotate_speed=rotate_speed(height))
+    # At most its output's width; the clip hides the few px an inline canvas's line box adds
+    # below it, which would otherwise give the output a vertical scroll bar.
+    plot.layout.width, plot.layout.max_width, plot.layout.overflow = "100%", f"{int(width)}px", "hidden"
+    return plot
 
 
-def _label(text: str, color: int, position, reference: str, size: float = 1.0):
+def _legend_entry(text: str, rgb, alpha: float, position, size: float = 0.9):
+    """A legend line: a square in the colour the surface shows on white, then ``text`` in a
+    legible darker shade of that colour (:mod:`dg3dlab.viz.palette`)."""
     import k3d
 
-    return k3d.text2d(f"<span style='color:#{color:06x}'>{_html.escape(text)}</span>",
-                      position=position, reference_point=reference, is_html=True,
-                      label_box=False, color=color, size=size)
+    swatch = appearance(rgb, alpha)
+    ink = to_hex(text_rgb(swatch))
+    return k3d.text2d(f"<span style='color:#{to_hex(swatch):06x}'>\u25a0</span> "
+                      f"<span style='color:#{ink:06x}'>{_html.escape(text)}</span>",
+                      position=position, reference_point="lt", is_html=True,
+                      label_box=False, color=ink, size=size)
 
 
 def scene_plot(meshes, colors, labels, opacity, layout: str, window_size):
@@ -104,8 +126,7 @@ def scene_plot(meshes, colors, labels, opacity, layout: str, window_size):
     verts = [np.asarray(m.vertices, np.float64).reshape(-1, 3) for m in meshes]
     lo, hi = _bounds(verts)
     diag = float(np.linalg.norm(hi - lo)) or 1.0
-    plot = _plot(h)
-    plot.layout.width = f"{w}px"
+    plot = _plot(w, h)
     offsets = [np.zeros(3)] * n
     if layout == "row":
         # along the camera's right axis (in the xz plane): every mesh seen from the same
@@ -115,8 +136,8 @@ def scene_plot(meshes, colors, labels, opacity, layout: str, window_size):
         step = 1.2 * max(max(spans), 0.2 * diag)
         offsets = [((i - (n - 1) / 2) * step - (sum(_bounds([v])) / 2) @ right) * right
                    for i, v in enumerate(verts)]
-    for i, (col, lab) in enumerate(zip(colors, labels)):
-        plot += _label(f"\u25a0 {lab}", to_hex(text_rgb(col)), (0.01, 0.01 + 0.06 * i), "lt", 0.9)
+    for i, (col, lab, alpha) in enumerate(zip(colors, labels, opacity)):
+        plot += _legend_entry(lab, col, alpha, (0.01, 0.01 + 0.06 * i))
     for mesh, v, col, lab, alpha, offset in zip(meshes, verts, colors, labels, opacity, offsets):
         if len(v) and len(mesh.faces):
             for obj in _drawables(mesh, col, lab, alpha, offset, diag):

@@ -3,8 +3,10 @@
 A surface is darkened (its hue kept) until, composited over white at its opacity, its luminance
 is at most :data:`MAX_LUMA`, and no opacity is below :data:`MIN_OPACITY`: ``"lightgrey"`` at
 0.35 — nearly invisible on white — becomes a grey veil. Text (labels, legends) is darkened
-further, to a luminance of at most :data:`TEXT_LUMA`. Luminance: Rec. 709 weights on the sRGB
-components, the same rough measure for both backends.
+further, to a luminance of at most :data:`TEXT_LUMA`. A legend entry shows a surface as it
+looks (:func:`appearance`, composited over white), so a grey veil and opaque black links get
+different swatches although both are dark before compositing. Luminance: Rec. 709 weights on
+the sRGB components, the same rough measure for both backends.
 """
 
 from __future__ import annotations
@@ -13,8 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["PALETTE", "MAX_LUMA", "MIN_OPACITY", "TEXT_LUMA", "to_rgb", "readable", "text_rgb",
-           "to_hex"]
+__all__ = ["PALETTE", "MAX_LUMA", "MIN_OPACITY", "TEXT_LUMA", "to_rgb", "readable", "appearance",
+           "text_rgb", "to_hex"]
 
 PALETTE = ("lightgrey", "tomato", "steelblue", "goldenrod", "seagreen", "orchid")
 MAX_LUMA = 0.72
@@ -43,6 +45,13 @@ def readable(rgb: Sequence[float], alpha: float) -> tuple[tuple[float, float, fl
         k = max(0.0, MAX_LUMA - (1 - alpha)) / alpha / luma
         rgb = [c * k for c in rgb]
     return tuple(round(float(c), 4) for c in rgb), alpha
+
+
+def appearance(rgb: Sequence[float], alpha: float) -> tuple[float, float, float]:
+    """RGB in 0–1 of ``rgb`` at opacity ``alpha`` composited over white: what a surface looks like,
+    the colour of its legend swatch."""
+    a = min(1.0, max(0.0, float(alpha)))
+    return tuple(round(a * float(c) + 1.0 - a, 4) for c in rgb[:3])
 
 
 def text_rgb(rgb: Sequence[float]) -> tuple[float, float, float]:

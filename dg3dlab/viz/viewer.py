@@ -5,54 +5,29 @@ Backends
 ``static``
     pyvista's own ``pyvista.jupyter.notebook.show_static_image``: an off-screen render (EGL via
     :func:`dg3dlab.viz.headless.configure_headless`) shown as a PNG. Needs nothing else, works
-    headless, survives nbconvert/nbmake. Chosen whenever there is no live frontend.
+    headless, survives nbconvert/nbmake.
 ``k3d``
-    What a live notebook gets: a k3d plot widget (:mod:`dg3dlab.viz.k3dscene`). k3d >= 3.2 is an
-    anywidget: its JavaScript travels in the wheel and reaches the browser inside the widget
-    state — no CDN, and no Jupyter extension besides anywidget's, which its wheel installs.
-    Drag to rotate (orbit about +y), right-drag to pan, wheel to zoom. ``layout="row"`` sets the
-    meshes side by side in one plot, so one camera turns them all (k3d has no linked panels; see
-    :func:`dg3dlab.viz.k3dscene.scene_plot`). ``DG3DLAB_VIEWER=webgl`` / ``backend="webgl"``, the
-    name of the hand-written WebGL viewer k3d replaced, are accepted as ``k3d``.
+    What a live notebook gets: a k3d plot widget (:mod:`dg3dlab.viz.k3dscene`), an anywidget whose
+    JavaScript travels in the wheel, so nothing is fetched. Drag to rotate (orbit about +y),
+    right-drag to pan, wheel to zoom. ``layout="row"`` sets the meshes side by side in one plot,
+    so one camera turns them all (k3d has no linked panels; see
+    :func:`dg3dlab.viz.k3dscene.scene_plot`).
 ``html``
     pyvista's trame ``html`` backend, only when asked for (``DG3DLAB_VIEWER=html``) and only where
     trame-pyvista registered it (:func:`pyvista_html_available`); trame's other backends fetch
     VTK wasm at run time (docs/design.md §6) and are not offered.
 
-:func:`pick_backend` returns ``static`` when ``DG3DLAB_SMOKE=1`` or ``DG3DLAB_STATIC=1``, under
-pytest/nbmake, outside an IPython kernel, or in a kernel that no Jupyter server started (nbclient,
-nbconvert ``--execute``, papermill: no ``JPY_SESSION_NAME``) unless ``DG3DLAB_VIEWER``
-(``static``/``k3d``/``html``) says otherwise — set ``DG3DLAB_VIEWER=k3d`` where another frontend
-(e.g. VS Code) starts the kernel. In a kernel a Jupyter server started: ``k3d`` (before k3d,
-``html`` won there when trame-pyvista was installed; now only ``DG3DLAB_VIEWER=html`` picks it).
+:func:`pick_backend` returns ``static`` when ``DG3DLAB_STATIC=1``, under pytest/nbmake or outside
+an IPython kernel; otherwise ``DG3DLAB_VIEWER`` (``static``/``k3d``/``html``) when set — e.g. where
+another frontend (VS Code) starts the kernel, or for a live lab in smoke mode; otherwise
+``static`` in smoke mode (``DG3DLAB_SMOKE=1``) or in a kernel that no Jupyter server started
+(nbclient, nbconvert ``--execute``, papermill: no ``JPY_SESSION_NAME``), and ``k3d`` in a kernel a
+Jupyter server started.
 
-Offline, measured with k3d 3.2.0 in headless Chromium 150 (SwiftShader WebGL), every request of
-the page and its workers logged over the DevTools protocol, name resolution switched off
-(tests/test_viewer_browser.py repeats it for the export)
------------------------------------------------------------------------------------------------
-* Exported page: ``Plot.get_snapshot()`` with ``snapshot_type="full"`` (k3d's default) inlines
-  k3d's ``standalone.js`` (zlib + base64; a page is ~1.2 MB), require.js and fflate;
-  ``"online"`` / ``"inline"`` load ``cdnjs.cloudflare.com`` and ``unpkg.com`` (a control page
-  did, and failed). A page of a mesh, 500 points, links and a legend requested its own
-  ``file://`` URL, one ``blob:`` worker and three ``data:`` fonts; no console error; it drew.
-* Live JupyterLab 4.7 (kernel started by the server, so ``pick_backend() == "k3d"``): a row and
-  an overlay view — 151 requests, all to ``localhost``/``blob:``/``data:``; no console error or
-  warning; both drew and turned under a mouse drag.
-* The only readable URLs in an exported page are two string literals of require.js (an
-  error-help link, the XHTML namespace name), written ``http:\\/\\/…`` — the same JavaScript
-  string — so a text search for ``http://`` finds none (notebook 01 asserts that). Inside the
-  compressed bundle k3d names ``unpkg.com/k3d@3.2.0`` as the last fallback for its path tracer's
-  BVH worker and denoiser weights; only ``renderer="cinematic"`` uses those (a cinematic page
-  made no request off ``file:`` in 12 s here); this module keeps the default ``"simple"``.
-* k3d's ``text2d`` is KaTeX unless ``is_html=True``; labels here are (escaped) HTML.
-
-Readable on white (:mod:`dg3dlab.viz.palette`): colours are darkened, hue kept, until a surface
-composited over white at its opacity has a luminance of at most 0.72, and opacity is at least
-0.25 — a ``"lightgrey"`` ghost at 0.35 becomes a grey veil. Glyph meshes of
-:mod:`dg3dlab.viz.glyphs` are drawn as real points and lines a few pixels across (static: 500
-query points cover 7 % of a 400 × 300 picture, against 0.8 % as octahedra).
-
-pyvista / VTK / k3d are imported lazily (inside the functions), never at module import.
+Colours are made readable on white (:mod:`dg3dlab.viz.palette`); glyph meshes of
+:mod:`dg3dlab.viz.glyphs` are drawn as real points and lines a few pixels across. What the views
+fetch (nothing) and how that was measured: docs/notebooks.md. pyvista / VTK / k3d are imported
+lazily (inside the functions), never at module import.
 """
 
 from __future__ import annotations
@@ -64,7 +39,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path
-from dg3dlab.viz.palette import PALETTE, readable, text_rgb, to_rgb
+from dg3dlab.viz.palette import PALETTE, appearance, readable, text_rgb, to_rgb
 
 if TYPE_CHECKING:  # pragma: no cover
     import trimesh
@@ -73,7 +48,6 @@ __all__ = ["BACKENDS", "LAYOUTS", "K3DView", "pick_backend", "pyvista_html_avail
            "scene_html", "export_html", "widget_output"]
 
 BACKENDS = ("static", "k3d", "html")
-ALIASES = {"webgl": "k3d"}
 LAYOUTS = ("row", "overlay")
 # The three-quarter view of dg3dlab.viz.demo (front +z, up +y), as a pyvista camera position.
 THREE_QUARTER = [(1.25, 0.95, 1.65), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)]
@@ -109,7 +83,7 @@ def pyvista_html_available() -> bool:
 
 
 def _backend_name(name: str, what: str) -> str:
-    name = ALIASES.get(name.strip().lower(), name.strip().lower())
+    name = name.strip().lower()
     if name not in BACKENDS:
         raise ValueError(f"{what}={name!r}: choose one of {', '.join(BACKENDS)}")
     return name
@@ -118,15 +92,15 @@ def _backend_name(name: str, what: str) -> str:
 def pick_backend() -> str:
     """``"static"`` when headless, else ``"k3d"``, the interactive view that works offline
     (``DG3DLAB_VIEWER`` may choose; see the module doc)."""
-    if _flag("DG3DLAB_SMOKE") or _flag("DG3DLAB_STATIC"):
+    if _flag("DG3DLAB_STATIC"):
         return "static"
     if os.environ.get("PYTEST_CURRENT_TEST") or not _in_ipykernel():
         return "static"      # pytest / nbmake, a script, a plain IPython terminal
     forced = os.environ.get("DG3DLAB_VIEWER", "").strip()
     if forced:
         return _backend_name(forced, "DG3DLAB_VIEWER")
-    if not os.environ.get("JPY_SESSION_NAME"):
-        return "static"      # a kernel no Jupyter server started: nbclient / nbconvert / papermill
+    if _flag("DG3DLAB_SMOKE") or not os.environ.get("JPY_SESSION_NAME"):
+        return "static"      # smoke runs; a kernel no server started: nbclient / nbconvert / papermill
     return "k3d"
 
 
@@ -214,8 +188,10 @@ def _build_plotter(meshes, colors, labels, opacity, layout, window_size, show_ed
         plotter.link_views()
     else:
         plotter.camera_position = THREE_QUARTER
-        plotter.add_legend([[lab, text_rgb(c)] for lab, c in zip(labels, colors)], bcolor="white",
-                           border=True, face="rectangle", size=(0.3, 0.1 * n), loc="upper left")
+        # each entry in the shade the surface shows on white: a grey veil is no black link
+        entries = [[lab, text_rgb(appearance(c, a))] for lab, c, a in zip(labels, colors, opacity)]
+        plotter.add_legend(entries, bcolor="white", border=True, face="rectangle", size=(0.3, 0.1 * n),
+                           loc="upper left")
     plotter.reset_camera()
     return plotter
 
@@ -257,9 +233,10 @@ def show(meshes: "Sequence[trimesh.Trimesh] | trimesh.Trimesh", colors=None, lab
              transparent by default). A legend names the meshes (row panels: a title each).
     colors, labels, opacity: None, one value for all, or one per mesh (any matplotlib colour name,
              hex, or RGB in 0–1 or 0–255), made readable on white (module doc).
-    backend: ``"static"`` (a PNG), ``"k3d"`` (interactive, offline; ``"webgl"`` is an alias) or
-             ``"html"`` (pyvista's, needs trame-pyvista); None → :func:`pick_backend`.
-    window_size: the whole picture (width, height) in pixels.
+    backend: ``"static"`` (a PNG), ``"k3d"`` (interactive, offline) or ``"html"`` (pyvista's,
+             needs trame-pyvista); None → :func:`pick_backend`.
+    window_size: the whole picture (width, height) in pixels; a k3d view is narrower where its
+             output is (keep the width ≤ 800 to fit a notebook on a laptop screen).
     Meshes made by :mod:`dg3dlab.viz.glyphs` are drawn as points and lines.
 
     ``static``/``html``: :func:`dg3dlab.viz.headless.configure_headless` runs first and, as with
