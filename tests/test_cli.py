@@ -184,6 +184,8 @@ def test_train_vae_refuses_an_unusable_init_at_once(tmp_path, capsys, start):
     (["calibrate-ood", "--out", "o", "--install", "refiner.json"], "a calibration is a *.ood.json file"),
     (["refine", "in.ply", "-o", "out.ply", "--preview", "a_file/p.png"], "a_file is a file, not a folder"),
     (["pairs", "--n", "1", "--out", "a_file"], "a_file is a file, not a folder"),
+    (["pairs", "--n", "1", "--out", "o", "--composed-share", "1.5"], "must be a share between 0 and 1"),
+    (["pairs", "--n", "1", "--out", "o", "--composed-share", "nan"], "must be a share between 0 and 1"),
     (["bench", "--markdown", "a_folder"], "a_folder is a folder"),
 ])
 def test_out_of_range_options_are_refused_before_any_work(argv, message, tmp_path, monkeypatch, capsys):

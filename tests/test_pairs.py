@@ -144,3 +144,45 @@ def test_a_smaller_request_never_shrinks_a_pair_folder(tmp_path, monkeypatch):
     every = PairDataset(root, "train").indices
     first4 = PairDataset(root, "train", limit=4).indices
     assert first4 == [i for i in every if i < 4] and len(first4) < len(every)
+
+
+def test_composed_share_keeps_the_families_only_digest_and_draws_its_share():
+    from dataclasses import replace
+
+    from dg3dlab.data.config import PairConfig
+    from dg3dlab.data.pairs import pair_generator, pair_generators
+
+    assert PairConfig().digest() == "a196fd521f3c"            # folders made before the field
+    assert replace(PairConfig(), composed_share=0.5).digest() != PairConfig().digest()
+    with pytest.raises(ValueError, match="composed_share"):
+        PairConfig(composed_share=1.5)
+    kinds = [pair_generator(0, i, 0.3) for i in range(3000)]
+    assert abs(kinds.count("composed") / 3000 - 0.3) < 0.03
+    # a family pair keeps its family whatever the share; share 0 and 1 are all or nothing
+    assert all(k == FAMILIES[i % len(FAMILIES)] for i, k in enumerate(kinds) if k != "composed")
+    assert {pair_generator(0, i, 0.0) for i in range(200)} <= set(FAMILIES)
+    assert {pair_generator(0, i, 1.0) for i in range(50)} == {"composed"}
+    assert pair_generators(replace(SMOKE, composed_share=0.3))[-1] == "composed"
+    assert "composed" not in pair_generators(SMOKE)
+
+
+def test_a_mixed_folder_holds_the_families_only_pairs_and_composed_ones(tmp_path):
+    from dataclasses import replace
+
+    from dg3dlab.data.pairs import pair_generator
+
+    mixed = replace(SMOKE, composed_share=0.5)
+    kinds = [pair_generator(3, i, 0.5) for i in range(4)]
+    assert "composed" in kinds and set(kinds) - {"composed"}, kinds   # both kinds among the four
+    generate_pairs(tmp_path / "mix", 4, seed=3, config=mixed, progress=False)
+    manifest = json.loads((tmp_path / "mix" / "manifest.json").read_text())
+    assert manifest["families"][-1] == "composed" and manifest["config"]["composed_share"] == 0.5
+    for i, kind in enumerate(kinds):
+        got = load_pair(pair_path(tmp_path / "mix", i))
+        assert got.family == kind
+        if kind == "composed":
+            assert got.params["program"]["generator"] == "composed"
+        else:                       # the same shape as the families-only folder's pair i
+            alone = make_pair(i, seed=3, config=SMOKE)
+            assert np.array_equal(got.fine_points, alone.fine_points)
+            assert got.split == alone.split

@@ -52,6 +52,14 @@ def finite_float(text: str) -> float:
     return value
 
 
+def unit_float(text: str) -> float:
+    """A share in [0, 1] (nan refused)."""
+    value = float(text)
+    if not 0.0 <= value <= 1.0:   # also refuses nan
+        raise argparse.ArgumentTypeError(f"must be a share between 0 and 1, not {text}")
+    return value
+
+
 def png_path(text: str) -> str:
     """A picture to write at the end of a long command: refused up front, not after the work."""
     path = Path(text)

@@ -28,6 +28,8 @@ class PairConfig:
     detail_scale:     multiplies the procedural detail sizes (1 = 2–5 % of the box)
     degradation:      name in dg3dlab.data.degrade.DEGRADATIONS
     heldout_fraction: share of pairs in the fixed held-out split
+    composed_share:   share of pairs whose fine shape is a composed one (``data.shapes.composed``:
+                      random CSG programs) instead of one of the ten families; 0 = families only
     """
 
     n_surface_points: int = 20480
@@ -40,10 +42,19 @@ class PairConfig:
     detail_scale: float = 1.0
     degradation: str = "sparse_view"
     heldout_fraction: float = 0.1
+    composed_share: float = 0.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.composed_share <= 1.0:
+            raise ValueError(f"composed_share must lie in [0, 1], got {self.composed_share}")
 
     def digest(self) -> str:
         """Short hash identifying everything that changes a pair's content."""
-        blob = json.dumps(asdict(self), sort_keys=True).encode()
+        fields = asdict(self)
+        if fields["composed_share"] == 0.0:
+            # families-only folders made before the field existed keep their digest
+            del fields["composed_share"]
+        blob = json.dumps(fields, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 
 

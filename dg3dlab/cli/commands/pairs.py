@@ -23,6 +23,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=arg.output_dir, help="output folder")
     parser.add_argument("--degrade", choices=sorted(DEGRADATIONS), default=None,
                         help=f"degradation (default: {DEFAULT_DEGRADATION})")
+    parser.add_argument("--composed-share", type=arg.unit_float, default=0.0, metavar="P",
+                        help="share of pairs whose fine shape is a composed CSG program instead of "
+                             "one of the ten families (default 0: families only)")
     add_workers(parser, "processes", default=1)
     add_preset(parser, tuple(PAIR_PRESETS), "pair preset: sample counts and mesh resolutions")
     add_quiet(parser, "no progress bar")
@@ -33,6 +36,8 @@ def run(args: argparse.Namespace) -> int:
     config = pair_preset(args.preset)
     if args.degrade:
         config = replace(config, degradation=args.degrade)
+    if args.composed_share:
+        config = replace(config, composed_share=args.composed_share)
     report = generate_pairs(args.out, args.n, seed=args.seed, config=config, workers=args.workers,
                             progress=not args.quiet)
     print(f"{report.n} pairs in {args.out}: {report.generated} made, {report.reused} reused, "
