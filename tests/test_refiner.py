@@ -93,6 +93,28 @@ def test_resume_equals_uninterrupted(flow, smoke_vae, smoke_pairs, tmp_path):
                    progress=False, resume=True)
 
 
+def test_init_warm_starts_on_another_vaes_latents(flow, smoke_pairs, tmp_path):
+    """--init: the start refiner's weights (trained on another VAE) carry over, the latent scale is
+    measured anew, the start is on record, and another variant's checkpoint is refused."""
+    model_cfg, train_cfg = vae_presets("smoke")
+    other = train_vae(tmp_path / "other_vae.pt", model_cfg, replace(train_cfg, steps=2, seed=5),
+                      smoke_pairs, progress=False).checkpoint
+    vae, _ = build_vae_from_checkpoint(other)
+    short = replace(CFG, steps=1, eval_every=1, checkpoint_every=1, lr=1e-9, warmup=1)
+    tuned = train_flow(tmp_path / "tuned.pt", vae, smoke_pairs, short, dit_preset="smoke",
+                       progress=False, init=flow.checkpoint)
+    start, tuned_w = _weights(flow.checkpoint), _weights(tuned.checkpoint)
+    moved = {k: float((start[k].float() - tuned_w[k].float()).abs().max()) for k in start}
+    assert max(v for k, v in moved.items() if "scale" not in k) < 1e-6      # lr 1e-9: one step
+    assert moved["latent_scale"] > 1e-4                                   # this VAE's own scale
+    payload = load_checkpoint(tuned.checkpoint, "flow")
+    assert payload["init"]["vae_sha256"] != payload["vae_sha256"]
+    build_refiner_from_checkpoint(tuned.checkpoint, vae)                  # made for the new VAE
+    with pytest.raises(CheckpointError, match="same preset and variant"):
+        train_flow(tmp_path / "x.pt", vae, smoke_pairs, variant_config(short, "cross-attn"),
+                   dit_preset="smoke", progress=False, init=flow.checkpoint)
+
+
 def test_refiner_refuses_another_vae(flow, smoke_pairs, tmp_path):
     model_cfg, train_cfg = vae_presets("smoke")
     other = tmp_path / "other_vae.pt"

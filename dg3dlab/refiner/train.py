@@ -14,11 +14,12 @@ import numpy as np
 import torch
 
 from dg3dlab.core.checkpoint import weights_digest
+from dg3dlab.core.errors import CheckpointError
 from dg3dlab.core.distributed import is_main_process, keep_local, main_process_first
 from dg3dlab.core.training import TrainingRun, TrainResult
 from dg3dlab.refiner.config import DiTConfig, FlowTrainConfig
 from dg3dlab.refiner.latents import LatentPairs, encode_pairs
-from dg3dlab.refiner.model import Refiner, build_refiner
+from dg3dlab.refiner.model import Refiner, build_refiner, build_refiner_from_checkpoint
 from dg3dlab.refiner.sampling import sample_latents
 from dg3dlab.vae.model import VecSetVAE
 
@@ -75,17 +76,43 @@ def set_scales(model: Refiner, train_lp: LatentPairs) -> None:
         model.anchor_scale.fill_(1.0 / max(float(offsets.std()), 1e-6))
 
 
+#: the FlowTrainConfig fields a warm start must share with its start checkpoint: what the network
+#: reads and what it predicts (the optimisation fields may differ)
+ARCHITECTURE_FIELDS = ("path", "image", "image_size", "pixel_aligned", "transport_anchors",
+                       "anchor_features", "anchor_frequencies")
+
+
+def warm_start(model: Refiner, init: str | Path, cfg: FlowTrainConfig, device) -> dict:
+    """Load the weights of refiner checkpoint ``init`` into ``model`` (whatever VAE it was trained
+    on); a :class:`CheckpointError` when its architecture or objective differs from ``cfg``'s."""
+    start, payload = build_refiner_from_checkpoint(init, device=device)
+    same = (start.dit.config == model.dit.config
+            and {k: payload["train_config"].get(k) for k in ARCHITECTURE_FIELDS}
+            == {k: getattr(cfg, k) for k in ARCHITECTURE_FIELDS})
+    if not same:
+        raise CheckpointError(f"{init}: its architecture or objective differs from this run's; "
+                              "--init needs the same preset and variant")
+    model.load_state_dict(start.state_dict())
+    model.train()
+    return {"path": str(init), "model_sha256": weights_digest(start), "steps": payload.get("step"),
+            "vae_sha256": payload["vae_sha256"]}
+
+
 def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: FlowTrainConfig,
                dit_preset: str | DiTConfig = "classroom", variant: str = "full",
                resume: bool = False, device: str = "cpu", progress: bool = True,
-               stop_after: int | None = None, extra_eval=None) -> TrainResult:
+               stop_after: int | None = None, extra_eval=None,
+               init: str | Path | None = None) -> TrainResult:
     """Train the flow of ``variant`` on latent pairs of ``data_root`` encoded by ``vae``.
 
     Checkpoints (weights + configs + latent scale + VAE sha256) go to ``out``; the resumable
     state (optimiser, scheduler, step, history) beside it. Every random choice of step k comes
     from generators seeded by (seed, k), so ``resume`` reproduces an uninterrupted run.
     ``extra_eval(model)`` → dict adds numbers to every periodic evaluation (the ablation's
-    Chamfer curve).
+    Chamfer curve). ``init`` warm-starts from the weights of a refiner checkpoint with the same
+    configs (fine-tuning on another VAE's latents: fresh optimiser and schedule, the latent and
+    anchor scales measured anew on this VAE's latents); its weights' digest joins the run's
+    identity, so a resume from another start point is refused.
     """
     vae = vae.to(device).eval()
     vae_id = weights_digest(vae)
@@ -96,10 +123,13 @@ def train_flow(out: str | Path, vae: VecSetVAE, data_root: str | Path, cfg: Flow
                                max_pairs=cfg.eval_shapes, progress=progress and is_main_process())
     torch.manual_seed(cfg.seed)
     model = build_refiner(dit_preset, cfg, vae.config.latent_channels, vae.config.n_tokens).to(device)
+    init_info = None
+    if init is not None:
+        init_info = warm_start(model, init, cfg, device)
     set_scales(model, train_lp)
     run = TrainingRun(out, "flow", model, cfg,
                       identity={"train_config": asdict(cfg), "dit_config": asdict(model.dit.config),
-                                "vae_sha256": vae_id},
+                                "vae_sha256": vae_id, "init": init_info},
                       info={"variant": variant, "vae_config": asdict(vae.config),
                             "data": {"root": str(data_root), "n_train": len(train_lp),
                                      "latents": train_lp.summary()}},
