@@ -148,3 +148,20 @@ def test_seed_spread():
     assert seed_spread([1.0, 2.0, 3.0, 4.0]) == pytest.approx(np.std([1, 2, 3, 4], ddof=1))
     with pytest.raises(ValueError):
         seed_spread([])
+
+
+def test_ratio_of_means_against_a_hand_computed_resample_and_a_constant_ratio():
+    from dg3dlab.experiments.stats import _resample_indices, ratio_of_means
+
+    b = np.array([0.01, 0.02, 0.04, 0.03])
+    flat = ratio_of_means(0.7 * b, b)                     # every shape at 0.7×: no spread at all
+    assert np.isclose(flat.estimate, 0.7) and np.isclose(flat.low, 0.7) and np.isclose(flat.high, 0.7)
+    a = np.array([0.005, 0.03, 0.02, 0.03])
+    r = ratio_of_means(a, b, n_boot=400, seed=3)
+    assert np.isclose(r.estimate, a.sum() / b.sum())
+    idx = _resample_indices(4, 400, 3)
+    boots = np.sort(a[idx].sum(1) / b[idx].sum(1))
+    assert np.isclose(r.low, np.quantile(boots, 0.025)) and np.isclose(r.high, np.quantile(boots, 0.975))
+    assert r.low < r.estimate < r.high
+    with pytest.raises(ValueError, match="positive"):
+        ratio_of_means(a, np.zeros(4))

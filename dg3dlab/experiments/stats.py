@@ -158,6 +158,23 @@ def bootstrap_set_difference(fn: Callable[[np.ndarray], tuple[float, float]], n_
     return Interval(estimate, low, high, n_shapes, level)
 
 
+def ratio_of_means(a, b, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> Interval:
+    """Percentile-bootstrap interval of ``mean(a) / mean(b)`` over shapes (paired: ``a`` and ``b``
+    one positive value per shape, the same shapes in the same order), e.g. refined CD-L1 over the
+    coarse input's: each resample draws n shape indices with replacement (the draws of
+    :func:`paired_bootstrap` at that seed) and recomputes both means."""
+    _check_level(level)
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    if a.ndim != 1 or a.shape != b.shape or len(a) == 0:
+        raise ValueError(f"a and b must be 1-D with one value per shape, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all() and (b > 0).all()):
+        raise ValueError("per-shape values must be finite, and b's positive")
+    idx = _resample_indices(len(a), n_boot, seed)
+    boots = a[idx].mean(axis=1) / b[idx].mean(axis=1)
+    low, high = _percentiles(boots, level)
+    return Interval(float(a.mean() / b.mean()), low, high, len(a), level)
+
+
 def seed_spread(values) -> float:
     """Sample standard deviation (ddof = 1) of a row's value over training seeds; 0 for one seed."""
     v = np.asarray(values, np.float64).ravel()

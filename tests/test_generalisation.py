@@ -1,0 +1,142 @@
+"""eval-shapes: the simple shapes, the per-shape rows (against hand-computed ratios), the cache that
+resumes, the set summary and the command, on smoke models."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+
+from dg3dlab.cli import main
+from dg3dlab.core.errors import DataError
+from dg3dlab.experiments import generalisation as gen
+from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS, RefineSettings
+
+FAST = RefineSettings(steps=2, resolution=24, n_points=2000)
+POINTS = 3000
+
+
+@pytest.fixture(scope="module")
+def smoke_refiner(smoke_vae, smoke_pairs, tmp_path_factory):
+    from dg3dlab.refiner.model import build_refiner_from_checkpoint
+    from dg3dlab.refiner.train import train_flow
+
+    cfg = replace(FLOW_TRAIN_PRESETS["smoke"], steps=2, eval_every=2, checkpoint_every=2)
+    ckpt = train_flow(tmp_path_factory.mktemp("gen") / "refiner.pt", smoke_vae[0], smoke_pairs, cfg,
+                      dit_preset="smoke", progress=False).checkpoint
+    return build_refiner_from_checkpoint(ckpt, smoke_vae[0])[0], ckpt
+
+
+def test_the_simple_shapes_are_twelve_closed_distinct_solids():
+    shapes = {name: build() for name, build in gen.simple_shapes().items()}
+    assert len(shapes) == 12
+    for name, mesh in shapes.items():
+        assert mesh.is_watertight, name
+        assert mesh.volume > 0.005, name
+    extents = {name: tuple(np.round(m.extents / m.extents.max(), 2)) for name, m in shapes.items()}
+    assert extents["ellipsoid"] == (1.0, 0.6, 0.4)
+    assert np.isclose(shapes["sphere"].volume, 4 / 3 * np.pi * 0.5 ** 3, rtol=0.01)
+
+
+def test_rows_hold_each_measure_and_the_hand_computed_ratios(smoke_vae, smoke_refiner, smoke_pairs,
+                                                             tmp_path):
+    from dg3dlab.metrics import Reference, metric_row
+
+    vae, refiner = smoke_vae[0], smoke_refiner[0]
+    cases = list(gen.mesh_cases({"sphere": gen.simple_shapes()["sphere"]}, "simple"))
+    cases += list(gen.pair_cases(smoke_pairs, "heldout"))[:1]
+    rows = gen.evaluate_cases(cases, vae, refiner, tmp_path / "set", FAST, calibration=None,
+                              n_points=POINTS, progress=False)
+    assert [r["name"] for r in rows] == [c.name for c in cases]
+    sphere = rows[0]
+    assert sphere["prompt"] == "rendered from the input" and rows[1]["prompt"] == "clean shape"
+    coarse_cd = metric_row(cases[0].coarse, Reference.of(cases[0].fine, POINTS))["chamfer_l1"]
+    assert sphere["coarse"]["chamfer_l1"] == pytest.approx(coarse_cd)
+    for r in rows:
+        assert r["ratio"] == pytest.approx(r["refined"]["chamfer_l1"] / r["coarse"]["chamfer_l1"])
+        assert r["vae_ratio"] == pytest.approx(r["vae_clean"]["chamfer_l1"] / r["coarse"]["chamfer_l1"])
+        assert r["hurt"] == (r["ratio"] > gen.HURT_RATIO)
+    assert (tmp_path / "set" / "panels" / "sphere" / "vae_clean.png").is_file()
+    sheets = gen.save_sheet(rows, tmp_path / "set", tmp_path / "set" / "sheet.png", "t", columns=1)
+    assert [p.name for p in sheets] == ["sheet.png", "sheet-2.png"]
+
+
+def test_the_cache_resumes_and_other_models_or_settings_start_again(smoke_vae, smoke_refiner,
+                                                                     tmp_path, monkeypatch):
+    vae, refiner = smoke_vae[0], smoke_refiner[0]
+    cases = list(gen.mesh_cases({k: gen.simple_shapes()[k] for k in ("cube", "cone")}, "simple"))
+    first = gen.evaluate_cases(cases, vae, refiner, tmp_path, FAST, None, POINTS, sheet=False,
+                               progress=False)
+
+    def refuse(*a, **k):
+        raise AssertionError("a cached row was measured again")
+
+    monkeypatch.setattr(gen, "measure_case", refuse)
+    assert gen.evaluate_cases(cases, vae, refiner, tmp_path, FAST, None, POINTS, sheet=False,
+                              progress=False) == first
+    with pytest.raises(AssertionError, match="measured again"):
+        gen.evaluate_cases(cases, vae, refiner, tmp_path, replace(FAST, steps=3), None, POINTS,
+                           sheet=False, progress=False)
+
+
+def _row(name, coarse, refined, vae, warned=False):
+    return {"name": name, "group": "g", "coarse": {"chamfer_l1": coarse, "fscore": 0.5},
+            "refined": {"chamfer_l1": refined, "fscore": 0.5}, "vae_clean": {"chamfer_l1": vae, "fscore": 0.5},
+            "ratio": refined / coarse, "hurt": refined / coarse > 1.2,
+            "ood": {"out_of_distribution": warned}}
+
+
+def test_the_summary_against_hand_counts():
+    rows = [_row("a", 0.010, 0.008, 0.007), _row("b", 0.010, 0.013, 0.011, warned=True),
+            _row("c", 0.020, 0.020, 0.030), {"name": "d", "group": "g", "error": "nothing left"}]
+    s = gen.summarise("set", rows)
+    assert (s.n, s.failed) == (3, 1)
+    assert s.refined_ratio.estimate == pytest.approx(0.041 / 0.040)
+    assert s.vae_ratio.estimate == pytest.approx(0.048 / 0.040)
+    assert s.improved == pytest.approx(2 / 3) and s.hurt == pytest.approx(1 / 3)
+    assert s.vae_within_coarse == pytest.approx(1 / 3)
+    assert s.worst == ("b", pytest.approx(1.3)) and (s.warned, s.warned_hurt, s.n_hurt) == (1, 1, 1)
+    table = gen.summary_table([s])
+    assert "3 (+1 not measured)" in table and "b 1.30×" in table and "1/1" in table
+    assert "not measured: nothing left" in gen.rows_table(rows)
+    with pytest.raises(ValueError, match="no shape"):
+        gen.summarise("empty", rows[3:])
+
+
+def test_a_mesh_the_degradation_cannot_keep_is_a_row_with_its_reason():
+    slab = lambda: trimesh.creation.box((1.0, 0.002, 1.0))   # noqa: E731 — thinner than the carving grid
+    case, = gen.mesh_cases({"slab": slab}, "thin")
+    assert case.error and "thinner" in case.error and case.fine is None
+
+
+def test_sets_resolve_from_names_folders_and_files(tmp_path, smoke_pairs):
+    trimesh.creation.box().export(tmp_path / "b.ply")
+    (tmp_path / "notes.txt").write_text("not a mesh")
+    name, cases = gen.resolve_set(str(tmp_path))
+    assert name == tmp_path.name and [c.name for c in cases()] == ["b"]
+    name, cases = gen.resolve_set(str(tmp_path / "b.ply"))
+    assert name == "b"
+    name, cases = gen.resolve_set(str(smoke_pairs))
+    assert {c.group for c in cases()} <= set(gen.FAMILIES_AND_COMPOSED)
+    with pytest.raises(DataError, match="not a set"):
+        gen.resolve_set(str(tmp_path / "nowhere"))
+    assert gen.resolve_set("simple")[0] == "simple"
+
+
+def test_the_command_writes_tables_sheets_and_a_summary(smoke_vae, smoke_refiner, tmp_path, capsys):
+    src = tmp_path / "meshes"
+    src.mkdir()
+    trimesh.creation.icosphere(3, 0.4).export(src / "ball.ply")
+    out = tmp_path / "out"
+    rc = main(["eval-shapes", str(src), "--out", str(out), "--refiner", str(smoke_refiner[1]),
+               "--vae", str(smoke_vae[1]), "--steps", "2", "--resolution", "24", "--points", "3000",
+               "--quiet"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sets"]["meshes"]["n"] == 1
+    assert "| meshes | 1 |" in (out / "README.md").read_text()
+    assert (out / "meshes" / "sheet.png").is_file() and "ball" in (out / "meshes" / "table.md").read_text()
+    assert "| meshes | 1 |" in capsys.readouterr().out
+    assert main(["eval-shapes", "no-such-set", "--out", str(tmp_path / "o2"), "--refiner",
+                 str(smoke_refiner[1]), "--vae", str(smoke_vae[1])]) != 0
