@@ -109,6 +109,19 @@ def test_train_vae_refuses_a_non_positive_learning_rate(capsys):
         assert "must be a positive number" in capsys.readouterr().err
 
 
+def test_train_vae_n_pairs_reads_that_many_pairs_of_the_folder(smoke_pairs, tmp_path):
+    """--n-pairs N: the pairs with index < N (4 of the 6 are training pairs; the preset reads 8)."""
+    from dg3dlab.core.checkpoint import load_checkpoint
+
+    out = tmp_path / "vae.pt"
+    assert main(["train-vae", "--preset", "smoke", "--steps", "1", "--n-pairs", "5",
+                 "--data", str(smoke_pairs), "--out", str(out), "--quiet"]) == 0
+    payload = load_checkpoint(out, "vae")
+    manifest = json.loads(smoke_pairs.joinpath("manifest.json").read_text())
+    expected = sum(i < 5 for i in manifest["split"]["train"])
+    assert payload["train_config"]["n_pairs"] == 5 and payload["data"]["n_train"] == expected
+
+
 def test_train_vae_batch_size_overrides_the_preset(smoke_pairs, tmp_path):
     """--batch-size N trains on N shapes a step: recorded in the checkpoint's training config
     and in the manifest (the smoke preset's own is 4)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
 from dg3dlab.cli import argtypes as arg
@@ -36,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override the preset's peak learning rate")
     parser.add_argument("--batch-size", type=arg.positive_int, default=None,
                         help="override the preset's shapes a step (over all processes)")
+    parser.add_argument("--n-pairs", type=arg.positive_int, default=None, metavar="N",
+                        help="train on the pairs with index < N of the folder (default: the preset's; "
+                             "a larger --data folder is otherwise read only up to it)")
     parser.add_argument("--decoder-window", action="store_true",
                         help="local decoder: weigh each token by 1 − d²/r² (r: the (k+1)-th nearest "
                              "anchor's distance), so the decoded field is continuous")
@@ -49,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     """Train (or resume, or warm-start) a VAE preset and record the run in its manifest."""
     model_cfg, train_cfg = vae_presets(args.preset, args.steps, args.lr, args.batch_size,
                                        decoder_window=True if args.decoder_window else None)
+    if args.n_pairs is not None:
+        train_cfg = replace(train_cfg, n_pairs=args.n_pairs)
     if args.init is not None:   # an unusable start checkpoint fails before any pair is made
         load_checkpoint(args.init, "vae")
     rank, world = distributed.setup(args.device)   # (0, 1) unless launched by torchrun
