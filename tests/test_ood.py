@@ -246,3 +246,8 @@ def test_calibrate_ood_runs_installs_and_resumes_on_small_models(smoke_vae, smok
     again = json.loads((tmp_path / "out" / "calibration.json").read_text())
     assert {k: again[k] for k in ("train", "heldout", "ood", "candidates")} == \
         {k: result[k] for k in ("train", "heldout", "ood", "candidates")}
+    # --n-train / --n-heldout: a smaller plan of the same run, in a cache folder of its own
+    assert main(argv[:1] + ["--n-train", "2"] + argv[1:]) == 0
+    fewer = json.loads((tmp_path / "out" / "calibration.json").read_text())
+    assert len(fewer["train"]) == 2 and len(fewer["heldout"]) == 1
+    assert (tmp_path / "cache" / "tiny-train2-heldoutNone").is_dir()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -50,6 +51,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: runs/ood-calibration)")
     parser.add_argument("--quick", action="store_true",
                         help="20 training and 6 held-out shapes: a check that it runs")
+    parser.add_argument("--n-train", type=arg.positive_int, default=None, metavar="N",
+                        help="score only the first N training pairs (default: all; a large mixed "
+                             "folder's first 800 hold both families and composed shapes)")
+    parser.add_argument("--n-heldout", type=arg.positive_int, default=None, metavar="N",
+                        help="evaluate only the first N held-out pairs (default: all)")
     parser.add_argument("--report-only", action="store_true",
                         help="only rewrite README.md from the calibration.json in --out")
     parser.add_argument("--install", default=None, type=calibration_file, metavar="FILE",
@@ -82,7 +88,11 @@ def run(args: argparse.Namespace) -> int:
     def refine(coarse):   # exactly `dg3dlab refine IN -o OUT`'s path, without its OOD check
         return refine_mesh(refiner, vae, coarse, None, SETTINGS, calibration=None).refined
 
-    result = run_calibration(vae, refiner, refine, root, out, args.cache, QUICK if args.quick else FULL,
+    plan = QUICK if args.quick else FULL
+    if args.n_train is not None or args.n_heldout is not None:
+        plan = replace(plan, name=f"{plan.name}-train{args.n_train}-heldout{args.n_heldout}",
+                       n_train=args.n_train or plan.n_train, n_heldout=args.n_heldout or plan.n_heldout)
+    result = run_calibration(vae, refiner, refine, root, out, args.cache, plan,
                              SETTINGS, command=recorded_command(args), commit=git_commit(),
                              progress=not args.quiet)
     if args.install:
