@@ -17,6 +17,15 @@ FAST = RefineSettings(steps=2, resolution=24, n_points=2000)
 POINTS = 3000
 
 
+def _refine_with(refiner, vae):
+    from dg3dlab.pipeline import refine_mesh
+
+    def refine(coarse, image):
+        result = refine_mesh(refiner, vae, coarse, image, FAST, calibration=None)
+        return result.refined_unit, result.ood
+    return refine, {"refiner": "smoke"}
+
+
 @pytest.fixture(scope="module")
 def smoke_refiner(smoke_vae, smoke_pairs, tmp_path_factory):
     from dg3dlab.refiner.model import build_refiner_from_checkpoint
@@ -46,8 +55,12 @@ def test_rows_hold_each_measure_and_the_hand_computed_ratios(smoke_vae, smoke_re
     vae, refiner = smoke_vae[0], smoke_refiner[0]
     cases = list(gen.mesh_cases({"sphere": gen.simple_shapes()["sphere"]}, "simple"))
     cases += list(gen.pair_cases(smoke_pairs, "heldout"))[:1]
-    rows = gen.evaluate_cases(cases, vae, refiner, tmp_path / "set", FAST, calibration=None,
-                              n_points=POINTS, progress=False)
+    from dg3dlab.viz.preview import render_shape_panels, save_shape_sheet
+
+    refine, key = _refine_with(refiner, vae)
+    rows = gen.evaluate_cases(cases, vae, refine, tmp_path / "set", key, FAST, POINTS,
+                              on_meshes=lambda name, m: render_shape_panels(m, tmp_path / "set" / "panels" / name),
+                              progress=False)
     assert [r["name"] for r in rows] == [c.name for c in cases]
     sphere = rows[0]
     assert sphere["prompt"] == "rendered from the input" and rows[1]["prompt"] == "clean shape"
@@ -58,7 +71,7 @@ def test_rows_hold_each_measure_and_the_hand_computed_ratios(smoke_vae, smoke_re
         assert r["vae_ratio"] == pytest.approx(r["vae_clean"]["chamfer_l1"] / r["coarse"]["chamfer_l1"])
         assert r["hurt"] == (r["ratio"] > gen.HURT_RATIO)
     assert (tmp_path / "set" / "panels" / "sphere" / "vae_clean.png").is_file()
-    sheets = gen.save_sheet(rows, tmp_path / "set", tmp_path / "set" / "sheet.png", "t", columns=1)
+    sheets = save_shape_sheet(rows, tmp_path / "set", tmp_path / "set" / "sheet.png", "t", columns=1)
     assert [p.name for p in sheets] == ["sheet.png", "sheet-2.png"]
 
 
@@ -66,18 +79,20 @@ def test_the_cache_resumes_and_other_models_or_settings_start_again(smoke_vae, s
                                                                      tmp_path, monkeypatch):
     vae, refiner = smoke_vae[0], smoke_refiner[0]
     cases = list(gen.mesh_cases({k: gen.simple_shapes()[k] for k in ("cube", "cone")}, "simple"))
-    first = gen.evaluate_cases(cases, vae, refiner, tmp_path, FAST, None, POINTS, sheet=False,
-                               progress=False)
+    refine, key = _refine_with(refiner, vae)
+    first = gen.evaluate_cases(cases, vae, refine, tmp_path, key, FAST, POINTS, progress=False)
 
     def refuse(*a, **k):
         raise AssertionError("a cached row was measured again")
 
     monkeypatch.setattr(gen, "measure_case", refuse)
-    assert gen.evaluate_cases(cases, vae, refiner, tmp_path, FAST, None, POINTS, sheet=False,
-                              progress=False) == first
+    assert gen.evaluate_cases(cases, vae, refine, tmp_path, key, FAST, POINTS, progress=False) == first
     with pytest.raises(AssertionError, match="measured again"):
-        gen.evaluate_cases(cases, vae, refiner, tmp_path, replace(FAST, steps=3), None, POINTS,
-                           sheet=False, progress=False)
+        gen.evaluate_cases(cases, vae, refine, tmp_path, key, replace(FAST, steps=3), POINTS,
+                           progress=False)
+    with pytest.raises(AssertionError, match="measured again"):
+        gen.evaluate_cases(cases, vae, refine, tmp_path, {"refiner": "another"}, FAST, POINTS,
+                           progress=False)
 
 
 def _row(name, coarse, refined, vae, warned=False):

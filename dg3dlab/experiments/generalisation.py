@@ -18,12 +18,13 @@ conventions of :mod:`dg3dlab.metrics`):
 - ``vae_clean``: the VAE's reconstruction of the *clean* shape, along the refine path (the same
   surface sampling, encoding, decoder resolution and band) — the best the decoder can draw, so the
   ceiling of any refinement in its latent space;
-- ``refined``: :func:`~dg3dlab.pipeline.refine_mesh` of the coarse input with default settings
-  (and its out-of-distribution check).
+- ``refined``: the caller's refinement of the coarse input (``dg3dlab eval-shapes``:
+  :func:`~dg3dlab.pipeline.refine_mesh` with the default settings, and its out-of-distribution
+  check).
 
 :func:`evaluate_cases` caches each row as soon as it is made (a rerun resumes); :func:`summarise`
-gives a set's figures with bootstrap intervals over shapes; :func:`save_sheet` draws the picture
-sheet (coarse / refined / VAE(clean) / clean, one column per shape).
+gives a set's figures with bootstrap intervals over shapes
+(:func:`dg3dlab.viz.preview.save_shape_sheet` draws the picture sheets).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 import trimesh
 
-from dg3dlab.core.atomic import atomic_path, atomic_write_text
+from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.core.errors import Dg3dError
 from dg3dlab.data.degrade import DEFAULT_DEGRADATION, degrade
@@ -50,7 +51,6 @@ from dg3dlab.geometry.io import normalize_mesh
 from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.metrics import DEFAULT_METRIC_POINTS, Reference, metric_row
 from dg3dlab.refiner.config import RefineSettings
-from dg3dlab.refiner.model import Refiner
 from dg3dlab.refiner.sampling import encode_samples
 from dg3dlab.vae.autoencoding import decode_mesh
 from dg3dlab.vae.model import VecSetVAE
@@ -59,6 +59,11 @@ FAMILIES_AND_COMPOSED = FAMILIES + (COMPOSED,)
 HURT_RATIO = 1.2      # a refinement worse than this × the coarse input's CD-L1 "hurts"
 MEASURES = ("coarse", "vae_clean", "refined")
 ROW_VERSION = 1       # bump when a row's contents change: cached rows of another version are redone
+
+#: The refinement measured: a coarse mesh (unit box) and its prompt (None: render one from the
+#: input) → (the refined mesh in the unit box, its OOD check or None); raises EmptySurfaceError
+#: when the refined field has no surface. ``dg3dlab eval-shapes`` passes ``dg3dlab refine``'s path.
+Refine = Callable[[trimesh.Trimesh, "np.ndarray | None"], tuple[trimesh.Trimesh, object]]
 
 
 def simple_shapes() -> dict[str, Callable[[], trimesh.Trimesh]]:
@@ -136,22 +141,18 @@ def vae_reconstruction(vae: VecSetVAE, mesh: trimesh.Trimesh,
         return None
 
 
-def measure_case(case: Case, vae: VecSetVAE, refiner: Refiner, settings: RefineSettings,
-                 calibration="auto", n_points: int = DEFAULT_METRIC_POINTS, seed: int = 0,
-                 keep_meshes: bool = False) -> tuple[dict, dict]:
+def measure_case(case: Case, vae: VecSetVAE, refine: Refine, settings: RefineSettings,
+                 n_points: int = DEFAULT_METRIC_POINTS, seed: int = 0) -> tuple[dict, dict]:
     """One case → (its row, its meshes). The row holds, for each of :data:`MEASURES`, CD-L1 and
     F@0.01 against the clean shape (``n_points`` samples, ``seed``), the ratios to the coarse
-    input, whether refinement hurts (> :data:`HURT_RATIO` ×) and the OOD check; the meshes (only
-    with ``keep_meshes``) are name → mesh for the picture sheet."""
-    from dg3dlab.pipeline import refine_mesh
-
+    input, whether refinement hurts (> :data:`HURT_RATIO` ×) and the OOD check; the meshes are
+    coarse / vae_clean / refined / clean (None for an empty decode)."""
     row = {"name": case.name, "group": case.group, "version": ROW_VERSION}
     if case.error is not None:
         return {**row, "error": case.error}, {}
     ref = Reference.of(case.fine, n_points, seed=seed)
     try:
-        result = refine_mesh(refiner, vae, case.coarse, case.image, settings, calibration=calibration)
-        refined, ood = result.refined_unit, result.ood
+        refined, ood = refine(case.coarse, case.image)
     except EmptySurfaceError:
         refined, ood = None, None
     meshes = {"coarse": case.coarse, "vae_clean": vae_reconstruction(vae, case.fine, settings),
@@ -165,21 +166,23 @@ def measure_case(case: Case, vae: VecSetVAE, refiner: Refiner, settings: RefineS
     row["hurt"] = bool(row["ratio"] > HURT_RATIO)
     row["ood"] = None if ood is None else ood.as_json()
     row["prompt"] = "clean shape" if case.image is not None else "rendered from the input"
-    return row, (meshes if keep_meshes else {})
+    return row, meshes
 
 
-def evaluate_cases(cases: Iterable[Case], vae: VecSetVAE, refiner: Refiner, folder: str | Path,
-                   settings: RefineSettings = RefineSettings(), calibration="auto",
-                   n_points: int = DEFAULT_METRIC_POINTS, sheet: bool = True,
+def evaluate_cases(cases: Iterable[Case], vae: VecSetVAE, refine: Refine, folder: str | Path,
+                   refine_key: dict, settings: RefineSettings = RefineSettings(),
+                   n_points: int = DEFAULT_METRIC_POINTS,
+                   on_meshes: Callable[[str, dict], None] | None = None,
                    progress: bool = True) -> list[dict]:
     """Measure every case (:func:`measure_case`) → the rows, in order. ``folder/rows.json`` holds
-    the rows made so far, keyed by the models' digests and the settings, and is rewritten
-    atomically after each case, so a rerun skips what it holds; with ``sheet``, the meshes of each
-    new case are rendered into ``folder/panels/`` for :func:`save_sheet`."""
+    the rows made so far, keyed by the VAE's digest, ``refine_key`` (what identifies ``refine``:
+    the refiner's digest, its calibration) and the settings, and is rewritten atomically after
+    each case, so a rerun skips what it holds. ``on_meshes(name, meshes)`` sees each new case's
+    meshes (e.g. to render the picture sheet's panels) before they are dropped."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    key = {"vae": weights_digest(vae)[:16], "refiner": weights_digest(refiner)[:16],
-           "settings": asdict(settings), "n_points": n_points, "version": ROW_VERSION}
+    key = {"vae": weights_digest(vae)[:16], **refine_key, "settings": asdict(settings),
+           "n_points": n_points, "version": ROW_VERSION}
     path = folder / "rows.json"
     held = {}
     if path.is_file():
@@ -195,11 +198,10 @@ def evaluate_cases(cases: Iterable[Case], vae: VecSetVAE, refiner: Refiner, fold
     for case in cases:
         if case.name not in held:
             t0 = time.perf_counter()
-            row, meshes = measure_case(case, vae, refiner, settings, calibration, n_points,
-                                       keep_meshes=sheet)
+            row, meshes = measure_case(case, vae, refine, settings, n_points)
             row["seconds"] = round(time.perf_counter() - t0, 2)
-            if sheet and meshes:
-                render_panels(meshes, folder / "panels" / case.name)
+            if on_meshes is not None and meshes:
+                on_meshes(case.name, meshes)
             held[case.name] = row
             atomic_write_text(path, json.dumps({"key": key, "rows": list(held.values())}, indent=1))
         rows.append(held[case.name])
@@ -208,67 +210,6 @@ def evaluate_cases(cases: Iterable[Case], vae: VecSetVAE, refiner: Refiner, fold
     if bar is not None:
         bar.close()
     return rows
-
-
-SHEET_ROWS = (("coarse", "coarse input"), ("refined", "refined"), ("vae_clean", "VAE(clean)"),
-              ("clean", "clean shape"))
-
-
-def render_panels(meshes: dict, folder: Path) -> None:
-    """Render each of a case's meshes (:data:`SHEET_ROWS`) to ``folder/<name>.png`` (a blank
-    panel for an empty decode)."""
-    from PIL import Image
-
-    from dg3dlab.geometry.render import render_mesh
-    from dg3dlab.viz.demo import THREE_QUARTER
-
-    folder.mkdir(parents=True, exist_ok=True)
-    for key, _ in SHEET_ROWS:
-        mesh = meshes[key]
-        rgb = (np.full((THREE_QUARTER.resolution,) * 2 + (3,), 255, np.uint8) if mesh is None
-               else render_mesh(mesh, THREE_QUARTER).rgb())
-        with atomic_path(folder / f"{key}.png") as tmp:
-            Image.fromarray(rgb).save(tmp, format="PNG")
-
-
-def save_sheet(rows: list[dict], folder: str | Path, path: str | Path, title: str,
-               columns: int = 10) -> list[Path]:
-    """Picture sheets of ``rows`` (rendered by :func:`evaluate_cases` into ``folder/panels``):
-    one column per shape, coarse / refined / VAE(clean) / clean as rows, each captioned with its
-    CD-L1 to the clean shape; ``columns`` shapes a sheet (``path``, then ``path-2.png``…)."""
-    from matplotlib.figure import Figure
-    from PIL import Image
-
-    drawn = [r for r in rows if "error" not in r and (Path(folder) / "panels" / r["name"]).is_dir()]
-    written = []
-    for page, start in enumerate(range(0, len(drawn), columns)):
-        chunk = drawn[start:start + columns]
-        fig = Figure(figsize=(1.75 * max(len(chunk), 2), 7.6))
-        axes = fig.subplots(len(SHEET_ROWS), len(chunk), squeeze=False)
-        for j, r in enumerate(chunk):
-            for i, (key, label) in enumerate(SHEET_ROWS):
-                ax = axes[i, j]
-                ax.imshow(np.asarray(Image.open(Path(folder) / "panels" / r["name"] / f"{key}.png")))
-                ax.set_xticks([])
-                ax.set_yticks([])
-                if i == 0:
-                    ax.set_title(r["name"].replace("_", " "), fontsize=7)
-                if key != "clean":
-                    note = f"{r[key]['chamfer_l1']:.4f}"
-                    if key == "refined":
-                        note += f" ({r['ratio']:.2f}×)"
-                    ax.set_xlabel(note, fontsize=7, labelpad=2,
-                                  color="#b00020" if key == "refined" and r["hurt"] else "black")
-                if j == 0:
-                    ax.set_ylabel(label, fontsize=8)
-        fig.suptitle(f"{title}: CD-L1 to the clean shape (refined: × the coarse input's; red: "
-                     f"> {HURT_RATIO}×)", fontsize=8)
-        fig.tight_layout(rect=(0, 0, 1, 0.96))
-        out = Path(path) if page == 0 else Path(path).with_name(f"{Path(path).stem}-{page + 1}.png")
-        with atomic_path(out) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
-        written.append(out)
-    return written
 
 
 @dataclass

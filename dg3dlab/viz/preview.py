@@ -1,5 +1,6 @@
-"""Pictures of results: a refinement (prompt | input | refined) and a VAE evaluation
-(fine / VAE(fine) / coarse / VAE(coarse) of a few held-out shapes), rendered the same way."""
+"""Pictures of results: a refinement (prompt | input | refined), a VAE evaluation
+(fine / VAE(fine) / coarse / VAE(coarse) of a few held-out shapes) and the sheets of
+``dg3dlab eval-shapes`` (coarse / refined / VAE(clean) / clean of every shape), rendered the same way."""
 
 from __future__ import annotations
 
@@ -71,3 +72,67 @@ def save_vae_preview(report, path: str | Path, title: str | None = None) -> Path
                       title or f"dg3dlab eval-vae: {cols} held-out shapes (Chamfer-L1 to the fine "
                                f"shape; held-out mean VAE(fine) {report.vae_fine['chamfer_l1']:.4f}, "
                                f"IoU {report.vae_fine['iou']:.3f})", Path(path))
+
+
+SHEET_ROWS = (("coarse", "coarse input"), ("refined", "refined"), ("vae_clean", "VAE(clean)"),
+              ("clean", "clean shape"))
+
+
+def render_shape_panels(meshes: dict, folder: str | Path) -> None:
+    """Render each of an ``eval-shapes`` case's meshes (:data:`SHEET_ROWS`) to
+    ``folder/<measure>.png`` (a blank panel for an empty decode), atomically."""
+    import numpy as np
+    from PIL import Image
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for key, _ in SHEET_ROWS:
+        mesh = meshes[key]
+        rgb = (np.full((THREE_QUARTER.resolution,) * 2 + (3,), 255, np.uint8) if mesh is None
+               else render_mesh(mesh, THREE_QUARTER).rgb())
+        with atomic_path(folder / f"{key}.png") as tmp:
+            Image.fromarray(rgb).save(tmp, format="PNG")
+
+
+def save_shape_sheet(rows: list[dict], folder: str | Path, path: str | Path, title: str,
+                     columns: int = 10) -> list[Path]:
+    """Picture sheets of ``eval-shapes`` rows (:mod:`dg3dlab.experiments.generalisation`), their
+    panels rendered by :func:`render_shape_panels` into ``folder/panels/<shape>``:
+    one column per shape, coarse / refined / VAE(clean) / clean as rows, each captioned with its
+    CD-L1 to the clean shape; ``columns`` shapes a sheet (``path``, then ``path-2.png``…)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    from dg3dlab.experiments.generalisation import HURT_RATIO
+
+    drawn = [r for r in rows if "error" not in r and (Path(folder) / "panels" / r["name"]).is_dir()]
+    written = []
+    for page, start in enumerate(range(0, len(drawn), columns)):
+        chunk = drawn[start:start + columns]
+        fig = Figure(figsize=(1.75 * max(len(chunk), 2), 7.6))
+        axes = fig.subplots(len(SHEET_ROWS), len(chunk), squeeze=False)
+        for j, r in enumerate(chunk):
+            for i, (key, label) in enumerate(SHEET_ROWS):
+                ax = axes[i, j]
+                ax.imshow(np.asarray(Image.open(Path(folder) / "panels" / r["name"] / f"{key}.png")))
+                ax.set_xticks([])
+                ax.set_yticks([])
+                if i == 0:
+                    ax.set_title(r["name"].replace("_", " "), fontsize=7)
+                if key != "clean":
+                    note = f"{r[key]['chamfer_l1']:.4f}"
+                    if key == "refined":
+                        note += f" ({r['ratio']:.2f}×)"
+                    ax.set_xlabel(note, fontsize=7, labelpad=2,
+                                  color="#b00020" if key == "refined" and r["hurt"] else "black")
+                if j == 0:
+                    ax.set_ylabel(label, fontsize=8)
+        fig.suptitle(f"{title}: CD-L1 to the clean shape (refined: × the coarse input's; red: "
+                     f"> {HURT_RATIO}×)", fontsize=8)
+        fig.tight_layout(rect=(0, 0, 1, 0.96))
+        out = Path(path) if page == 0 else Path(path).with_name(f"{Path(path).stem}-{page + 1}.png")
+        with atomic_path(out) as tmp:
+            fig.savefig(tmp, dpi=90, format="png")
+        written.append(out)
+    return written

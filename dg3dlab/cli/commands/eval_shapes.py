@@ -19,7 +19,10 @@ from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.core.provenance import git_commit, machine
 from dg3dlab.experiments.generalisation import (NAMED_SETS, evaluate_cases, resolve_set, rows_table,
-                                                save_sheet, summarise, summary_table)
+                                                summarise, summary_table)
+from dg3dlab.pipeline import refine_mesh
+from dg3dlab.refiner.ood import resolve_calibration
+from dg3dlab.viz.preview import render_shape_panels, save_shape_sheet
 
 NAME = "eval-shapes"
 HELP = "refined vs coarse vs VAE(clean) per shape, in and beyond the ten families"
@@ -48,23 +51,34 @@ def run(args: argparse.Namespace) -> int:
     vae_path = Path(args.vae) if args.vae else None
     settings = refine_settings(args)
     resolved = [resolve_set(spec, args.workers, args.quiet) for spec in args.sets]   # bad names fail first
+    calibration, where = resolve_calibration(vae, "auto", ckpt)
+
+    def refine(coarse, image):   # `dg3dlab refine IN -o OUT`'s path (with --image for a pair's prompt)
+        result = refine_mesh(refiner, vae, coarse, image, settings, calibration=calibration or None)
+        return result.refined_unit, result.ood
+
+    refine_key = {"refiner": weights_digest(refiner)[:16],
+                  "calibration": None if calibration is None else [calibration.score, calibration.threshold]}
     out = Path(args.out)
     summaries = []
     for name, cases in resolved:
         folder = out / name
-        rows = evaluate_cases(cases(), vae, refiner, folder, settings, calibration=ckpt,
-                              n_points=args.points, sheet=not args.no_sheet, progress=not args.quiet)
+        panels = None if args.no_sheet else (
+            lambda shape, meshes, folder=folder: render_shape_panels(meshes, folder / "panels" / shape))
+        rows = evaluate_cases(cases(), vae, refine, folder, refine_key, settings, args.points,
+                              on_meshes=panels, progress=not args.quiet)
         summary = summarise(name, rows)
         summaries.append(summary)
         atomic_write_text(folder / "table.md", f"# {name}\n\n{rows_table(rows)}\n")
         if not args.no_sheet:
-            save_sheet(rows, folder, folder / "sheet.png", name)
+            save_shape_sheet(rows, folder, folder / "sheet.png", name)
     table = summary_table(summaries)
     record = {"command": recorded_command(args), "commit": git_commit(), "machine": machine(),
               "minutes": round((time.perf_counter() - t0) / 60, 1),
               "refiner": relative_path(ckpt), "refiner_sha256": weights_digest(refiner)[:16],
               "vae": relative_path(vae_path) if vae_path else "the refiner's default (shipped)",
               "vae_sha256": weights_digest(vae)[:16], "settings": asdict(settings),
+              "calibration": where,
               "sets": {s.name: s.as_json() for s in summaries}}
     atomic_write_text(out / "summary.json", json.dumps(record, indent=1, default=str) + "\n")
     atomic_write_text(out / "README.md", readme(record, table))
