@@ -151,7 +151,7 @@ def test_the_command_writes_tables_sheets_and_a_summary(smoke_vae, smoke_refiner
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sets"]["meshes"]["n"] == 1
     assert "| meshes | 1 |" in (out / "README.md").read_text()
-    assert (out / "meshes" / "sheet.png").is_file() and "ball" in (out / "meshes" / "table.md").read_text()
+    assert (out / "meshes" / "sheet.jpg").is_file() and "ball" in (out / "meshes" / "table.md").read_text()
     assert "| meshes | 1 |" in capsys.readouterr().out
     assert main(["eval-shapes", "no-such-set", "--out", str(tmp_path / "o2"), "--refiner",
                  str(smoke_refiner[1]), "--vae", str(smoke_vae[1])]) != 0

@@ -99,7 +99,8 @@ def save_shape_sheet(rows: list[dict], folder: str | Path, path: str | Path, tit
     """Picture sheets of ``eval-shapes`` rows (:mod:`dg3dlab.experiments.generalisation`), their
     panels rendered by :func:`render_shape_panels` into ``folder/panels/<shape>``:
     one column per shape, coarse / refined / VAE(clean) / clean as rows, each captioned with its
-    CD-L1 to the clean shape; ``columns`` shapes a sheet (``path``, then ``path-2.png``…)."""
+    CD-L1 to the clean shape; ``columns`` shapes a sheet (``path``, then ``<stem>-2<suffix>``…), as
+    PNG or, for a ``.jpg`` path, JPEG (quality 85: a quarter of the PNG's size)."""
     import numpy as np
     from matplotlib.figure import Figure
     from PIL import Image
@@ -131,8 +132,11 @@ def save_shape_sheet(rows: list[dict], folder: str | Path, path: str | Path, tit
         fig.suptitle(f"{title}: CD-L1 to the clean shape (refined: × the coarse input's; red: "
                      f"> {HURT_RATIO}×)", fontsize=8)
         fig.tight_layout(rect=(0, 0, 1, 0.96))
-        out = Path(path) if page == 0 else Path(path).with_name(f"{Path(path).stem}-{page + 1}.png")
+        path = Path(path)
+        out = path if page == 0 else path.with_name(f"{path.stem}-{page + 1}{path.suffix}")
+        jpeg = path.suffix.lower() in (".jpg", ".jpeg")
         with atomic_path(out) as tmp:
-            fig.savefig(tmp, dpi=90, format="png")
+            fig.savefig(tmp, dpi=90, format="jpeg" if jpeg else "png",
+                        **({"pil_kwargs": {"quality": 85}} if jpeg else {}))
         written.append(out)
     return written

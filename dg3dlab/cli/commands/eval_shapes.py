@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"{', '.join(NAMED_SETS)}, a pair folder, a folder of meshes or a mesh file")
     parser.add_argument("--out", required=True, type=arg.output_dir,
                         help="folder for README.md, summary.json and one folder per set (rows.json "
-                             "— the resumable cache —, table.md, sheet*.png)")
+                             "— the resumable cache —, table.md, sheet*.jpg; the rendered panels/ stay for a "
+                             "rerun's sheets)")
     parser.add_argument("--no-sheet", action="store_true", help="no picture sheets (faster)")
     add_refiner(parser)
     add_points(parser)
@@ -71,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         summaries.append(summary)
         atomic_write_text(folder / "table.md", f"# {name}\n\n{rows_table(rows)}\n")
         if not args.no_sheet:
-            save_shape_sheet(rows, folder, folder / "sheet.png", name)
+            save_shape_sheet(rows, folder, folder / "sheet.jpg", name)
     table = summary_table(summaries)
     record = {"command": recorded_command(args), "commit": git_commit(), "machine": machine(),
               "minutes": round((time.perf_counter() - t0) / 60, 1),
