@@ -18,6 +18,7 @@ from dg3dlab.cli.records import recorded_command, relative_path
 from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.core.provenance import git_commit, machine
+from dg3dlab.data.samples import default_vae_checkpoint
 from dg3dlab.experiments.generalisation import (NAMED_SETS, evaluate_cases, resolve_set, rows_table,
                                                 summarise, summary_table)
 from dg3dlab.pipeline import refine_mesh
@@ -49,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     """Measure every set, write its table and sheets, and the summary of all of them."""
     t0 = time.perf_counter()
     refiner, _, vae, _, ckpt = load_refiner(args.refiner, args.vae, args.device)
-    vae_path = Path(args.vae) if args.vae else None
+    vae_path = Path(args.vae) if args.vae else default_vae_checkpoint()
     settings = refine_settings(args)
     resolved = [resolve_set(spec, args.workers, args.quiet) for spec in args.sets]   # bad names fail first
     calibration, where = resolve_calibration(vae, "auto", ckpt)
@@ -77,9 +78,9 @@ def run(args: argparse.Namespace) -> int:
     record = {"command": recorded_command(args), "commit": git_commit(), "machine": machine(),
               "minutes": round((time.perf_counter() - t0) / 60, 1),
               "refiner": relative_path(ckpt), "refiner_sha256": weights_digest(refiner)[:16],
-              "vae": relative_path(vae_path) if vae_path else "the refiner's default (shipped)",
+              "vae": relative_path(vae_path),
               "vae_sha256": weights_digest(vae)[:16], "settings": asdict(settings),
-              "calibration": where,
+              "calibration": relative_path(Path(where)) if calibration is not None else where,
               "sets": {s.name: s.as_json() for s in summaries}}
     atomic_write_text(out / "summary.json", json.dumps(record, indent=1, default=str) + "\n")
     atomic_write_text(out / "README.md", readme(record, table))
@@ -93,7 +94,8 @@ def readme(record: dict, table: str) -> str:
             f"Made by `{record['command']}` at commit {record['commit']} ({record['minutes']} min, "
             f"{record['machine']}).\n\n"
             f"Models: refiner `{record['refiner']}` (weights {record['refiner_sha256']}), VAE "
-            f"{record['vae']} (weights {record['vae_sha256']}).\n\n"
+            f"`{record['vae']}` (weights {record['vae_sha256']}); OOD calibration: "
+            f"{record['calibration']}.\n\n"
             f"Each shape's coarse input is its sparse-view degradation (pair sets: the stored one; "
             f"mesh sets: `dg3dlab degrade --method sparse_view --seed 0` of the normalised mesh). "
             f"CD-L1 to the clean shape; *refined / coarse* and *VAE(clean) / coarse* are ratios of "
