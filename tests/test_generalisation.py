@@ -155,3 +155,22 @@ def test_the_command_writes_tables_sheets_and_a_summary(smoke_vae, smoke_refiner
     assert "| meshes | 1 |" in capsys.readouterr().out
     assert main(["eval-shapes", "no-such-set", "--out", str(tmp_path / "o2"), "--refiner",
                  str(smoke_refiner[1]), "--vae", str(smoke_vae[1])]) != 0
+    again = tmp_path / "again"
+    assert main(["eval-shapes", str(src), "--out", str(again), "--refiner", str(smoke_refiner[1]),
+                 "--vae", str(smoke_vae[1]), "--steps", "2", "--resolution", "24", "--points", "3000",
+                 "--quiet", "--no-sheet", "--label", "now", "--beside", f"before={out}"]) == 0
+    text = (again / "README.md").read_text()
+    assert "refined / coarse: now | refined / coarse: before" in text and f"`{out}`" in text
+    assert not (again / "meshes" / "sheet.jpg").exists()
+
+
+def test_side_by_side_sets_runs_beside_each_other():
+    rows = [_row("a", 0.010, 0.008, 0.007), _row("b", 0.010, 0.013, 0.011)]
+    one = {"s": gen.summarise("s", rows).as_json()}
+    two = {"s": gen.summarise("s", [_row("a", 0.010, 0.005, 0.004), _row("b", 0.010, 0.009, 0.008)]).as_json(),
+           "only-here": one["s"]}
+    table = gen.side_by_side({"old": one, "new": two})
+    assert "refined / coarse: old | refined / coarse: new" in table
+    line, = [l for l in table.splitlines() if l.startswith("| s |")]
+    assert "1.05 [" in line and "0.70 [" in line and "| 50% | 100% |" in line
+    assert "only-here" not in table

@@ -369,3 +369,28 @@ def _pairs(root: Path, n: int, seed: int, config, workers: int, quiet: bool) -> 
             return root
     generate_pairs(root, n, seed=seed, config=config, workers=workers, progress=not quiet)
     return root
+
+
+def side_by_side(runs: dict[str, dict]) -> str:
+    """A markdown table of several ``eval-shapes`` runs (label → the ``sets`` of its
+    ``summary.json``), one line per set they share: the VAE(clean) and refined ratios to the coarse
+    input (with intervals), the shares improved and hurt, each run beside the others."""
+    labels = list(runs)
+    shared = [name for name in runs[labels[0]] if all(name in r for r in runs.values())]
+
+    def ratio(s, key):
+        r = s[key]
+        return f"{r['estimate']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
+
+    head = " | ".join(f"{what}: {label}" for what in ("VAE(clean) / coarse", "refined / coarse",
+                                                      "improved", "hurt > 1.2×") for label in labels)
+    lines = [f"| set | shapes | coarse CD-L1 | {head} |",
+             "|---|---:|---:|" + "---|" * (4 * len(labels))]
+    for name in shared:
+        first = runs[labels[0]][name]
+        cells = ([ratio(runs[lb][name], "vae_ratio") for lb in labels]
+                 + [ratio(runs[lb][name], "refined_ratio") for lb in labels]
+                 + [f"{runs[lb][name]['improved']:.0%}" for lb in labels]
+                 + [f"{runs[lb][name]['hurt']:.0%}" for lb in labels])
+        lines.append(f"| {name} | {first['n']} | {first['cd']['coarse']:.4f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

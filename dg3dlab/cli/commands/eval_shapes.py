@@ -19,8 +19,9 @@ from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.core.provenance import git_commit, machine
 from dg3dlab.data.samples import default_vae_checkpoint
+from dg3dlab.core.errors import DataError
 from dg3dlab.experiments.generalisation import (NAMED_SETS, evaluate_cases, resolve_set, rows_table,
-                                                summarise, summary_table)
+                                                side_by_side, summarise, summary_table)
 from dg3dlab.pipeline import refine_mesh
 from dg3dlab.refiner.ood import resolve_calibration
 from dg3dlab.viz.preview import render_shape_panels, save_shape_sheet
@@ -38,6 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder for README.md, summary.json and one folder per set (rows.json "
                              "— the resumable cache —, table.md, sheet*.jpg; the rendered panels/ stay for a "
                              "rerun's sheets)")
+    parser.add_argument("--label", default="this run", help="this run's name in the --beside table")
+    parser.add_argument("--beside", action="append", default=[], type=arg.labelled_folder,
+                        metavar="LABEL=DIR",
+                        help="another eval-shapes folder (its summary.json) to set beside this run in "
+                             "README.md, set by set (repeatable)")
     parser.add_argument("--no-sheet", action="store_true", help="no picture sheets (faster)")
     add_refiner(parser)
     add_points(parser)
@@ -53,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     vae_path = Path(args.vae) if args.vae else default_vae_checkpoint()
     settings = refine_settings(args)
     resolved = [resolve_set(spec, args.workers, args.quiet) for spec in args.sets]   # bad names fail first
+    beside = {label: read_summary(Path(folder)) for label, folder in args.beside}
     calibration, where = resolve_calibration(vae, "auto", ckpt)
 
     def refine(coarse, image):   # `dg3dlab refine IN -o OUT`'s path (with --image for a pair's prompt)
@@ -83,9 +90,24 @@ def run(args: argparse.Namespace) -> int:
               "calibration": relative_path(Path(where)) if calibration is not None else where,
               "sets": {s.name: s.as_json() for s in summaries}}
     atomic_write_text(out / "summary.json", json.dumps(record, indent=1, default=str) + "\n")
+    if beside:
+        runs = {args.label: record["sets"], **{label: r["sets"] for label, r in beside.items()}}
+        table += ("\n\nBeside " + ", ".join(f"*{label}* (`{folder}`: {beside[label]['command']}, "
+                                               f"commit {beside[label]['commit']})"
+                                               for label, folder in args.beside)
+                  + ":\n\n" + side_by_side(runs))
     atomic_write_text(out / "README.md", readme(record, table))
     print(table)
     return 0
+
+
+def read_summary(folder: Path) -> dict:
+    """The ``summary.json`` of an earlier eval-shapes folder; a one-line DataError without one."""
+    path = folder / "summary.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise DataError(f"{folder}: no readable summary.json of `dg3dlab eval-shapes` here") from None
 
 
 def readme(record: dict, table: str) -> str:
