@@ -86,9 +86,10 @@ def warm_start(model: Refiner, init: str | Path, cfg: FlowTrainConfig, device) -
     """Load the weights of refiner checkpoint ``init`` into ``model`` (whatever VAE it was trained
     on); a :class:`CheckpointError` when its architecture or objective differs from ``cfg``'s."""
     start, payload = build_refiner_from_checkpoint(init, device=device)
+    # the start's config as its loader reads it: fields newer than the checkpoint take their defaults
+    start_cfg = FlowTrainConfig(**payload["train_config"])
     same = (start.dit.config == model.dit.config
-            and {k: payload["train_config"].get(k) for k in ARCHITECTURE_FIELDS}
-            == {k: getattr(cfg, k) for k in ARCHITECTURE_FIELDS})
+            and all(getattr(start_cfg, k) == getattr(cfg, k) for k in ARCHITECTURE_FIELDS))
     if not same:
         raise CheckpointError(f"{init}: its architecture or objective differs from this run's; "
                               "--init needs the same preset and variant")
