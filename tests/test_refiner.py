@@ -115,6 +115,21 @@ def test_init_warm_starts_on_another_vaes_latents(flow, smoke_pairs, tmp_path):
                    dit_preset="smoke", progress=False, init=flow.checkpoint)
 
 
+def test_init_accepts_a_start_saved_before_newer_config_fields(flow, smoke_vae, smoke_pairs, tmp_path):
+    """A start checkpoint whose train_config predates a field (the shipped refiner has no
+    anchor_features / anchor_frequencies) is read with that field's default, as its loader does."""
+    from dg3dlab.core.checkpoint import save_checkpoint
+
+    payload = load_checkpoint(flow.checkpoint, "flow")
+    payload["train_config"] = {k: v for k, v in payload["train_config"].items()
+                               if k not in ("anchor_features", "anchor_frequencies")}
+    old = save_checkpoint(tmp_path / "old_format.pt", payload)
+    short = replace(CFG, steps=1, eval_every=1, checkpoint_every=1, lr=1e-9, warmup=1)
+    tuned = train_flow(tmp_path / "tuned.pt", smoke_vae[0], smoke_pairs, short,
+                       dit_preset="smoke", progress=False, init=old)
+    assert load_checkpoint(tuned.checkpoint, "flow")["init"]["path"] == str(old)
+
+
 def test_refiner_refuses_another_vae(flow, smoke_pairs, tmp_path):
     model_cfg, train_cfg = vae_presets("smoke")
     other = tmp_path / "other_vae.pt"
