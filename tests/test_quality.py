@@ -3,9 +3,10 @@ closer to their fine shapes, and the VAE reconstructs the fine samples. Each che
 a deliberately broken model (zero velocity; random VAE weights) and must fail there, so a
 regression that made a shipped model useless cannot pass.
 
-Floors were measured on the shipped checkpoints with these same settings (``pytest -s`` prints
-the figures): refined / coarse mean CD-L1 0.797 over the 10 samples (20 k points; the demo's
-50 k give 0.75); VAE(fine) mean IoU 0.88 (48³ grid, narrow band 0.04).
+Floors were measured on the default checkpoints (``vae_classroom_mix.pt``,
+``refiner_classroom_mix.pt``) with these same settings (``pytest -s`` prints the figures):
+refined / coarse mean CD-L1 0.768 over the 10 samples (20 k points); VAE(fine) mean IoU 0.889
+(48³ grid, narrow band 0.04). The families-only checkpoints gave 0.797 and 0.88.
 """
 
 import numpy as np
@@ -25,7 +26,7 @@ from dg3dlab.vae.model import VecSetVAE
 from dg3dlab.vae.train import build_vae_from_checkpoint
 
 REFINED_OVER_COARSE_MAX = 0.85   # the refiner's promise: at least 15 % closer on average
-VAE_IOU_FLOOR = 0.85             # measured 0.88; a random VAE gives ~0.03
+VAE_IOU_FLOOR = 0.85             # measured 0.889; a random VAE gives ~0.03
 METRIC_POINTS = 20_000
 
 
@@ -76,7 +77,8 @@ def test_the_shipped_refiner_brings_the_samples_closer_to_fine(shipped):
 
 def test_a_refiner_with_zero_velocity_fails_the_check(shipped, monkeypatch):
     vae, refiner, samples = shipped
-    monkeypatch.setattr(refiner, "velocity", lambda z, *a, **kw: torch.zeros_like(z))
+    # every sampler asks predict (velocity is a thin wrapper of it): zero it, and nothing moves
+    monkeypatch.setattr(refiner, "predict", lambda z, *a, **kw: torch.zeros_like(z))
     ratio, per_family = refined_over_coarse(vae, refiner, samples[::3])
     assert ratio > REFINED_OVER_COARSE_MAX, per_family
 
