@@ -22,7 +22,7 @@ def _refine_with(refiner, vae):
 
     def refine(coarse, image):
         result = refine_mesh(refiner, vae, coarse, image, FAST, calibration=None)
-        return result.refined_unit, result.ood
+        return result.refined, result.ood
     return refine, {"refiner": "smoke"}
 
 

@@ -34,7 +34,14 @@ def samples_dir() -> Path:
 
 
 def default_vae_checkpoint() -> Path:
-    """The shipped classroom VAE: ``<samples>/checkpoints/vae_classroom.pt``."""
+    """The default classroom VAE, trained on the ten families and composed shapes:
+    ``<samples>/checkpoints/vae_classroom_mix.pt``."""
+    return samples_dir() / "checkpoints" / "vae_classroom_mix.pt"
+
+
+def families_vae_checkpoint() -> Path:
+    """The classroom VAE trained on the ten families only (the ``local`` ablation protocol's and
+    the start of the default one): ``<samples>/checkpoints/vae_classroom.pt``."""
     return samples_dir() / "checkpoints" / "vae_classroom.pt"
 
 
@@ -45,7 +52,14 @@ def default_paper_vae_checkpoint() -> Path:
 
 
 def default_refiner_checkpoint() -> Path:
-    """The shipped classroom refiner (variant ``full``): ``<samples>/checkpoints/refiner_classroom.pt``."""
+    """The default classroom refiner (variant ``full``, on the default VAE's latents of families and
+    composed shapes): ``<samples>/checkpoints/refiner_classroom_mix.pt``."""
+    return samples_dir() / "checkpoints" / "refiner_classroom_mix.pt"
+
+
+def families_refiner_checkpoint() -> Path:
+    """The classroom refiner trained on the ten families only (on :func:`families_vae_checkpoint`'s
+    latents): ``<samples>/checkpoints/refiner_classroom.pt``."""
     return samples_dir() / "checkpoints" / "refiner_classroom.pt"
 
 

@@ -58,11 +58,14 @@ from dg3dlab.vae.model import VecSetVAE
 FAMILIES_AND_COMPOSED = FAMILIES + (COMPOSED,)
 HURT_RATIO = 1.2      # a refinement worse than this × the coarse input's CD-L1 "hurts"
 MEASURES = ("coarse", "vae_clean", "refined")
-ROW_VERSION = 1       # bump when a row's contents change: cached rows of another version are redone
+ROW_VERSION = 2       # bump when a row's contents change: cached rows of another version are redone
+                      # (2: the refined mesh measured in the input's frame, not re-normalised)
 
-#: The refinement measured: a coarse mesh (unit box) and its prompt (None: render one from the
-#: input) → (the refined mesh in the unit box, its OOD check or None); raises EmptySurfaceError
-#: when the refined field has no surface. ``dg3dlab eval-shapes`` passes ``dg3dlab refine``'s path.
+#: The refinement measured: a coarse mesh (in the clean shape's frame) and its prompt (None:
+#: render one from the input) → (the refined mesh in that same frame — ``RefineResult.refined``,
+#: not ``refined_unit``, which is re-normalised to the coarse input's own box and so off by as much
+#: as the degradation moved the box — and its OOD check or None); raises EmptySurfaceError when
+#: the refined field has no surface. ``dg3dlab eval-shapes`` passes ``dg3dlab refine``'s path.
 Refine = Callable[[trimesh.Trimesh, "np.ndarray | None"], tuple[trimesh.Trimesh, object]]
 
 

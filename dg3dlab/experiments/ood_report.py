@@ -8,14 +8,28 @@ from __future__ import annotations
 from pathlib import Path
 
 from dg3dlab.core.atomic import atomic_write_text
+from dg3dlab.refiner.ood import SCORE_NAME, SCORES
 
 RERUN = "dg3dlab calibrate-ood --out results/ood"   # the command that remakes the page
 
 
+def shipped_score(result: dict) -> str:
+    """The score the installed calibration uses: the chosen one when ``dg3dlab refine`` computes
+    it, else :data:`~dg3dlab.refiner.ood.SCORE_NAME` (as ``calibration_from_result`` does)."""
+    return result["chosen"] if result["chosen"] in SCORES else SCORE_NAME
+
+
+def installed_path(result: dict) -> str | None:
+    """Where the run installed its calibration (its ``--install`` argument), None if nowhere."""
+    words = result["command"].split()
+    return words[words.index("--install") + 1] if "--install" in words[:-1] else None
+
+
 def detection_figures(result: dict) -> dict:
-    """The chosen score's detection figures: hurt out-of-family meshes flagged, shipped samples
-    and held-out pairs flagged, and which hurt meshes it missed."""
-    win, st = result["chosen"], result["candidates"][result["chosen"]]
+    """The shipped score's detection figures (:func:`shipped_score`): hurt out-of-family meshes
+    flagged, shipped samples and held-out pairs flagged, and which hurt meshes it missed."""
+    win = shipped_score(result)
+    st = result["candidates"][win]
     thr = st["threshold"]
     hurt = {k: r for k, r in result["ood"].items() if r["hurt"]}
     return {"hurt_flagged": st["ood_hurt_flagged"], "hurt": st["ood_hurt"],
@@ -43,7 +57,7 @@ def _method(result: dict) -> list[str]:
         "with `sparse_view` (seed 0) and the coarse one refined like `dg3dlab refine IN -o OUT` "
         "(default settings, prompt rendered from the input). "
         f"Each candidate's threshold: the {result['percentile']:g}th percentile of its score on the "
-        f"{st[win]['n_train']} training pairs' coarse shapes (`vae_chamfer`: {st['vae_chamfer']['n_train']} "
+        f"{st['vae_surface_error']['n_train']} training pairs' coarse shapes (`vae_chamfer`: {st['vae_chamfer']['n_train']} "
         f"of them; `latent_knn`: the {st['latent_knn']['n_train']} odd ones, scored against a token bank "
         "of the even ones).", ""]
 
@@ -70,17 +84,28 @@ def _reading(result: dict) -> list[str]:
     w, found = st[win], detection_figures(result)
     vae_side = [c for c in sorted(st, key=lambda c: -st[c]["auroc_hurt"]) if c.startswith("vae_")]
     spread = st[vae_side[0]]["auroc_hurt"] - st[vae_side[-1]]["auroc_hurt"]
+    name, where = shipped_score(result), installed_path(result)
+    ships = (f"The threshold {st[name]['threshold']:.4f} ships in `{where}`." if where else
+             f"Its threshold is {st[name]['threshold']:.4f}.")
+    if name != win:
+        ships = (f"`dg3dlab refine` computes only {', '.join(f'`{c}`' for c in SCORES)} (no marching "
+                 f"cubes before the flow), so the calibration it reads uses `{name}`: "
+                 + ships[0].lower() + ships[1:] + " The detection figures and the table below are "
+                 f"`{name}`'s: what a user sees.")
     return [
         "", f"**Which predicts it.** The three scores of how well the VAE reconstructs the input "
-        f"rank alike (AUROC within {spread:.3f} of each other); the refiner-side ones do not "
+        + (f"rank alike (AUROC within {spread:.3f} of each other)" if spread < 0.02 else
+           f"differ (AUROC {st[vae_side[-1]]['auroc_hurt']:.3f} to {st[vae_side[0]]['auroc_hurt']:.3f}, "
+           f"`{vae_side[0]}` best)")
+        + "; the refiner-side ones do not "
         f"predict a bad refinement (`velocity` {st['velocity']['auroc_hurt']:.3f}, `latent_knn` "
         f"{st['latent_knn']['auroc_hurt']:.3f}: chance is 0.5). Rule, fixed before the run: the "
         "highest AUROC wins, and within 0.005 the cheaper score (the two surface-error statistics "
-        f"cost the same). Chosen: `{win}`; at its threshold it also warns on no shipped sample "
-        f"and {w['heldout_flagged']} held-out pair(s), where `vae_surface_error` warns on "
+        f"cost the same). Chosen: `{win}`; at its threshold it warns on "
+        f"{len(w['shipped_flagged'])} shipped sample(s) and {w['heldout_flagged']} held-out "
+        f"pair(s), where `vae_surface_error` warns on "
         f"{len(st['vae_surface_error']['shipped_flagged'])} shipped sample(s) and "
-        f"{st['vae_surface_error']['heldout_flagged']} held-out pair(s). The threshold "
-        f"{w['threshold']:.4f} ships in `data_samples/checkpoints/refiner_classroom.ood.json`.", "",
+        f"{st['vae_surface_error']['heldout_flagged']} held-out pair(s). {ships}", "",
         f"**Detection.** The warning fires on {found['hurt_flagged']} of the {found['hurt']} "
         f"out-of-family meshes whose refinement hurts ({100 * found['fraction']:.0f} %), on "
         f"{len(found['shipped_flagged'])} of the {result['n_shipped']} shipped samples and on "
@@ -92,8 +117,8 @@ def _reading(result: dict) -> list[str]:
 
 
 def _shapes(result: dict) -> list[str]:
-    """Every out-of-family mesh's and shipped sample's row under the chosen score."""
-    win = result["chosen"]
+    """Every out-of-family mesh's and shipped sample's row under the shipped score."""
+    win = shipped_score(result)
     thr = result["candidates"][win]["threshold"]
     lines = ["| out-of-family mesh | input CD-L1 | refined CD-L1 | ratio | hurts | score | warns |",
              "|---|---|---|---|---|---|---|"]

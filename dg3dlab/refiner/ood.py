@@ -33,7 +33,7 @@ import trimesh
 from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.data.pairs import PairDataset
-from dg3dlab.data.samples import default_refiner_checkpoint
+from dg3dlab.data.samples import default_refiner_checkpoint, families_refiner_checkpoint
 from dg3dlab.geometry.io import normalize_mesh
 from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.refiner.config import RefineSettings
@@ -234,12 +234,13 @@ def load_calibration(path, vae: VecSetVAE | None = None) -> tuple[OODCalibration
 
 
 def find_calibration(vae: VecSetVAE, refiner_checkpoint=None) -> tuple[OODCalibration | None, str]:
-    """The calibration for ``vae``: beside ``refiner_checkpoint`` if given and there, else the
-    shipped one (``data_samples/checkpoints/refiner_classroom.ood.json``) if made for this VAE →
-    (calibration or None, its path or why there is none)."""
+    """The calibration for ``vae``: beside ``refiner_checkpoint`` if given and there, else a
+    shipped one made for this VAE (beside the default refiner, ``refiner_classroom_mix.ood.json``,
+    or beside the families-only one, ``refiner_classroom.ood.json``) → (calibration or None, its
+    path or why there is none)."""
     notes = []
     candidates = [refiner_checkpoint] if refiner_checkpoint is not None else []
-    candidates.append(default_refiner_checkpoint())
+    candidates += [default_refiner_checkpoint(), families_refiner_checkpoint()]
     for ckpt in candidates:
         cal, note = load_calibration(calibration_path(ckpt), vae)
         if cal is not None:

@@ -16,7 +16,7 @@ from dg3dlab.cli.records import recorded_command, relative_path, write_run_manif
 from dg3dlab.core.errors import UsageError
 from dg3dlab.core.provenance import git_commit, machine
 from dg3dlab.data.resolve import training_pairs
-from dg3dlab.data.samples import default_paper_vae_checkpoint
+from dg3dlab.data.samples import default_paper_vae_checkpoint, families_vae_checkpoint
 from dg3dlab.experiments.ablation import (ABLATION_PRESETS, PROTOCOLS, ROWS, check_rows, rewrite_report,
                                          run_ablation)
 from dg3dlab.vae.train import build_vae_from_checkpoint
@@ -34,7 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=arg.positive_int, default=1, help="seeds 0 … K-1 per trained row")
     parser.add_argument("--out", required=True, type=arg.output_dir, help="output folder (a rerun resumes it)")
     parser.add_argument("--rows", default=None, help="comma-separated subset of the rows (default: all)")
-    add_vae(parser, "VAE checkpoint (default: the shipped one; smoke: a tiny one made on the spot)")
+    add_vae(parser, "VAE checkpoint (default: the families-only classroom VAE, vae_classroom.pt; under "
+                    "--protocol paper the global-decoder one; smoke: a tiny one made on the spot)")
     add_data(parser, "the VAE's")
     parser.add_argument("--report-only", action="store_true",
                         help="only rebuild the table and plots from the stored results in --out")
@@ -113,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
         root, vae_ckpt = smoke_setup(out / "setup", progress=not args.quiet)
         vae, _ = build_vae_from_checkpoint(vae_ckpt, device=args.device)
     else:
-        vae_path = args.vae or (default_paper_vae_checkpoint() if args.protocol == "paper" else None)
+        # the committed tables' VAEs: the global decoder under `paper`, else the families-only VAE
+        vae_path = args.vae or (default_paper_vae_checkpoint() if args.protocol == "paper"
+                                else families_vae_checkpoint())
         vae, vae_payload, vae_ckpt = load_vae(vae_path, args.device)
         root = training_pairs(vae_payload["train_config"], args.data, args.workers, quiet=args.quiet)
     summary = run_ablation(out, vae, root, cfg, list(range(args.seeds)),

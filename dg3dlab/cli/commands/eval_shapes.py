@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     def refine(coarse, image):   # `dg3dlab refine IN -o OUT`'s path (with --image for a pair's prompt)
         result = refine_mesh(refiner, vae, coarse, image, settings, calibration=calibration or None)
-        return result.refined_unit, result.ood
+        return result.refined, result.ood
 
     refine_key = {"refiner": weights_digest(refiner)[:16],
                   "calibration": None if calibration is None else [calibration.score, calibration.threshold]}
