@@ -164,6 +164,30 @@ def test_the_command_writes_tables_sheets_and_a_summary(smoke_vae, smoke_refiner
     assert not (again / "meshes" / "sheet.jpg").exists()
 
 
+def test_the_command_measures_the_refined_mesh_in_the_inputs_frame(smoke_vae, smoke_refiner, tmp_path,
+                                                                   monkeypatch):
+    """A refinement that changes nothing (refined = the coarse input, in the input's frame) has
+    ratio 1 exactly; its re-normalised copy (``refined_unit``: scaled to the coarse input's own
+    box, here a stand-in 1.25× larger) must not be what is measured."""
+    from types import SimpleNamespace
+
+    from dg3dlab.cli.commands import eval_shapes
+
+    def unchanged(refiner, vae, coarse, image, settings, calibration=None):
+        return SimpleNamespace(refined=coarse, refined_unit=coarse.copy().apply_scale(1.25), ood=None)
+
+    monkeypatch.setattr(eval_shapes, "refine_mesh", unchanged)
+    src = tmp_path / "meshes"
+    src.mkdir()
+    trimesh.creation.box((0.8, 0.6, 0.4)).export(src / "box.ply")
+    out = tmp_path / "out"
+    assert main(["eval-shapes", str(src), "--out", str(out), "--refiner", str(smoke_refiner[1]),
+                 "--vae", str(smoke_vae[1]), "--steps", "2", "--resolution", "24", "--points", "3000",
+                 "--quiet", "--no-sheet"]) == 0
+    row, = json.loads((out / "meshes" / "rows.json").read_text())["rows"]
+    assert row["ratio"] == pytest.approx(1.0)
+
+
 def test_side_by_side_sets_runs_beside_each_other():
     rows = [_row("a", 0.010, 0.008, 0.007), _row("b", 0.010, 0.013, 0.011)]
     one = {"s": gen.summarise("s", rows).as_json()}
