@@ -1,8 +1,9 @@
 """``dg3dlab calibrate-ood``: calibrate the out-of-distribution score of ``dg3dlab refine`` and
 measure which candidate score predicts a refinement that makes the shape worse
 (:mod:`dg3dlab.experiments.ood_calibration`): ``calibration.json`` and ``README.md`` in ``--out``,
-and with ``--install`` the calibration a refiner ships (``<refiner>.ood.json``). About 55 min on
-2 CPU cores for the classroom models; a rerun reuses its cache."""
+and with ``--install`` the calibration a refiner ships (``<refiner>.ood.json``). About 3 min on
+2 EPYC cores for the default models with ``--n-train 400 --n-heldout 60`` (54 min for all 714
+training pairs of the families on a Xeon); a rerun reuses its cache."""
 
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only rewrite README.md from the calibration.json in --out")
     parser.add_argument("--install", default=None, type=calibration_file, metavar="FILE",
                         help="also write the chosen score's calibration here, e.g. "
-                             "data_samples/checkpoints/refiner_classroom.ood.json (default: not written)")
+                             "data_samples/checkpoints/refiner_classroom_mix.ood.json (default: not written)")
     add_refiner(parser)
     add_vae(parser)
     add_workers(parser, "processes for pair generation (when the pairs are made)")
