@@ -389,9 +389,9 @@ def _old_and_new():
 def test_old_spellings_are_hidden_aliases_that_parse_to_the_same_arguments():
     from dg3dlab.cli import build_parser
 
-    positionals = {"degrade": ["in.ply"], "refine": ["in.ply"]}
+    positionals = {"degrade": ["in.ply"], "refine": ["in.ply"], "eval-shapes": ["simple"]}
     required = {"degrade": ["-o", "x.ply"], "refine": ["-o", "x.ply"], "calibrate-ood": ["--out", "o"],
-                "ablate": ["--out", "o"], "train-flow": ["--out", "x.pt"]}
+                "ablate": ["--out", "o"], "train-flow": ["--out", "x.pt"], "eval-shapes": ["--out", "o"]}
     seen = set()
     for name, old, new, value in _old_and_new():
         base = positionals.get(name, []) + ([] if old == "--output" else required.get(name, []))
@@ -413,7 +413,7 @@ def test_every_command_module_registers_its_own_parser():
     assert [c.NAME for c in COMMANDS] == list(parsers)
     for command in COMMANDS:
         assert parsers[command.NAME].get_default("func") is command.run
-    assert {"pairs", "train-vae", "train-flow", "ablate", "calibrate-ood"} == {
+    assert {"pairs", "train-vae", "train-flow", "ablate", "calibrate-ood", "eval-shapes"} == {
         c.NAME for c in COMMANDS if getattr(c, "COMMIT_AT_START", False)}
 
 
