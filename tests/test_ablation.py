@@ -40,7 +40,10 @@ def test_every_row_field_and_value(smoke_suite):
             assert all(math.isfinite(v) for v in stat["per_seed"] + [stat["mean"], stat["std"]])
             assert stat["mean"] == pytest.approx(np.mean(stat["per_seed"]))
         trained = row["name"] not in ("coarse", "no-train")
-        assert bool(row["curve"]) == trained and (row["train_seconds"] > 0) == trained
+        # a trained row's time is its history's last `seconds` (rounded to 0.1 s: a 12-step smoke
+        # row on a fast machine can round to 0.0); an untrained row has none
+        assert bool(row["curve"]) == trained and row["train_seconds"] >= 0
+        assert trained or row["train_seconds"] == 0
         if trained:
             assert [p["step"] for p in row["curve"]] == [0, 6, 12]
             assert len(row["steps_to_target"]) == 2
