@@ -1,12 +1,13 @@
-"""Bootstrap intervals over shapes and the seeds column, against closed forms and Monte Carlo."""
+"""Bootstrap intervals over shapes, over shapes and seeds, and the seeds column, against closed forms
+and Monte Carlo."""
 
 import numpy as np
 import pytest
 
 from dg3dlab.experiments.frechet import (MultiViewFeatures, multiview_difference_fn, multiview_fd,
                                          multiview_kid)
-from dg3dlab.experiments.stats import (Interval, bootstrap_set_difference, paired_bootstrap,
-                                       seed_spread)
+from dg3dlab.experiments.stats import (Interval, bootstrap_set_difference, hierarchical_bootstrap,
+                                       hierarchical_set_difference, paired_bootstrap, seed_spread)
 
 
 def test_constant_differences_give_a_zero_width_interval_at_that_constant():
@@ -165,3 +166,113 @@ def test_ratio_of_means_against_a_hand_computed_resample_and_a_constant_ratio():
     assert r.low < r.estimate < r.high
     with pytest.raises(ValueError, match="positive"):
         ratio_of_means(a, np.zeros(4))
+
+
+# ------------------------------------------------------------- two levels: shapes and seeds
+
+def _seeded_rows(rng, n_seeds, n_shapes, true_diff, seed_sd=1.0, noise_sd=0.3):
+    """(seeds, shapes) values of a row and a reference row: a shape effect both share (paired),
+    each training run's own offset (seed_sd, independent between the rows) and per-value noise."""
+    shape = rng.normal(0.0, 1.0, n_shapes)
+    a = true_diff + rng.normal(0.0, seed_sd, (n_seeds, 1)) + shape + rng.normal(0.0, noise_sd, (n_seeds, n_shapes))
+    b = rng.normal(0.0, seed_sd, (n_seeds, 1)) + shape + rng.normal(0.0, noise_sd, (n_seeds, n_shapes))
+    return a, b
+
+
+@pytest.mark.parametrize("statistic", [np.mean, np.median, lambda d: float(np.mean(d))])
+def test_one_seed_per_row_is_the_paired_bootstrap_exactly(statistic):
+    rng = np.random.default_rng(9)
+    b = rng.normal(size=35)
+    a = b + rng.normal(0.1, 0.4, size=35)
+    for seed in (0, 4):
+        paired = paired_bootstrap(a, b, n_boot=700, seed=seed, level=0.9, statistic=statistic)
+        for args in ((a[None, :], b[None, :]), (a, b)):      # (1, N) or 1-D: one seed
+            two = hierarchical_bootstrap(*args, n_boot=700, seed=seed, level=0.9, statistic=statistic)
+            assert (two.estimate, two.low, two.high, two.n, two.level) == \
+                (paired.estimate, paired.low, paired.high, paired.n, paired.level)
+
+
+def test_the_estimate_is_the_difference_of_the_all_seeds_all_shapes_means():
+    rng = np.random.default_rng(10)
+    a, b = rng.normal(size=(3, 20)), rng.normal(size=(5, 20))   # seed counts may differ
+    iv = hierarchical_bootstrap(a, b, n_boot=200)
+    assert iv.estimate == pytest.approx(a.mean() - b.mean(), abs=1e-12) and iv.n == 20
+    assert iv.low <= iv.estimate <= iv.high
+
+
+def test_the_seed_level_by_hand_two_runs_against_one():
+    # no shape effect: every resample's value is the mean of the row's two drawn runs minus the
+    # reference's one run, i.e. c0, (c0 + c1)/2 or c1 with chances 1/4, 1/2, 1/4 — so the 95 %
+    # interval is [c0, c1] − d; the shapes-only interval of the seed means has no width at all
+    c, d = np.array([[0.1], [0.7]]) * np.ones((2, 12)), np.full((1, 12), 0.2)
+    iv = hierarchical_bootstrap(c, d, n_boot=4000, seed=1)
+    assert iv.estimate == pytest.approx(0.2) and iv.low == pytest.approx(-0.1) and iv.high == pytest.approx(0.5)
+    flat = paired_bootstrap(c.mean(0), d.mean(0))
+    assert flat.width == pytest.approx(0, abs=1e-12)
+
+
+def test_each_rows_seeds_are_drawn_on_their_own_unless_paired():
+    rng = np.random.default_rng(12)
+    a = rng.normal(size=(3, 25))
+    # the same numbers in both rows: drawn independently the two seed means differ, drawn
+    # together (paired_seeds: the same models evaluated twice) every resample's difference is 0
+    apart = hierarchical_bootstrap(a, a.copy(), n_boot=500)
+    together = hierarchical_bootstrap(a, a.copy(), n_boot=500, paired_seeds=True)
+    assert apart.estimate == 0 and apart.low < 0 < apart.high
+    assert (together.estimate, together.low, together.high) == (0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="paired seeds"):
+        hierarchical_bootstrap(a, a[:2], paired_seeds=True)
+    with pytest.raises(ValueError, match="same shapes"):
+        hierarchical_bootstrap(a, a[:, :5])
+    with pytest.raises(ValueError, match="finite"):
+        hierarchical_bootstrap(np.full((2, 3), np.nan), np.zeros((2, 3)))
+
+
+def test_where_seeds_dominate_the_two_level_interval_is_wider_and_covers_about_95_percent():
+    # each training run shifts all its shapes by N(0, 1), against per-shape noise of 0.3: the
+    # shapes-only interval of the seed means is far too narrow and rarely covers the true
+    # difference; resampling seeds too covers it at about the nominal rate with 20 seeds
+    rng = np.random.default_rng(2025)
+    true, repeats = 0.5, 200
+    two_hits = flat_hits = 0
+    for r in range(repeats):
+        a, b = _seeded_rows(rng, 20, 30, true)
+        two = hierarchical_bootstrap(a, b, n_boot=500, seed=r)
+        flat = paired_bootstrap(a.mean(0), b.mean(0), n_boot=500, seed=r)
+        assert two.width > 5 * flat.width
+        two_hits += two.low <= true <= two.high
+        flat_hits += flat.low <= true <= flat.high
+    assert 0.90 <= two_hits / repeats <= 0.99, two_hits / repeats
+    assert flat_hits / repeats < 0.3, flat_hits / repeats
+
+
+def test_with_three_seeds_the_seed_level_under_covers():
+    # what the docstring warns of: three runs per row give the bootstrap few distinct seed means
+    # and (S − 1)/S of their variance, so the 95 % interval covers about 3 times in 4 — still far
+    # above the shapes-only interval's
+    rng = np.random.default_rng(2025)
+    hits = []
+    for r in range(200):
+        a, b = _seeded_rows(rng, 3, 30, 0.5)
+        iv = hierarchical_bootstrap(a, b, n_boot=500, seed=r)
+        hits.append(iv.low <= 0.5 <= iv.high)
+    assert 0.65 <= np.mean(hits) <= 0.88, np.mean(hits)
+
+
+def test_the_set_version_with_seeds():
+    rng = np.random.default_rng(13)
+    a, b = rng.normal(size=(3, 20)), rng.normal(size=(2, 20))
+    fn = lambda idx: (a[:, idx].mean(1), b[:, idx].mean(1))  # noqa: E731
+    as_set = hierarchical_set_difference(fn, 20, 3, 2, n_boot=300, seed=2)
+    direct = hierarchical_bootstrap(a, b, n_boot=300, seed=2)
+    assert as_set.estimate == pytest.approx(direct.estimate, abs=1e-12)
+    assert as_set.low == pytest.approx(direct.low, abs=1e-9) and as_set.high == pytest.approx(direct.high, abs=1e-9)
+    # one seed per row: bootstrap_set_difference exactly
+    one = lambda idx: ([a[0, idx].mean()], [b[0, idx].mean()])  # noqa: E731
+    plain = bootstrap_set_difference(lambda idx: (a[0, idx].mean(), b[0, idx].mean()), 20, n_boot=300, seed=2)
+    assert hierarchical_set_difference(one, 20, 1, 1, n_boot=300, seed=2) == plain
+    paired = hierarchical_set_difference(lambda idx: (a[:, idx].mean(1), a[:, idx].mean(1)), 20, 3, 3,
+                                         n_boot=100, paired_seeds=True)
+    assert (paired.low, paired.high) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="values per resample"):
+        hierarchical_set_difference(fn, 20, 2, 2, n_boot=10)
