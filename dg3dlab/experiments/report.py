@@ -1,6 +1,11 @@
 """The ablation's report: ablation.json / .csv / .md beside bar and convergence plots.
 
 Numbers across seeds: mean, sample standard deviation (0 for one seed) and every seed's value.
+A row's difference from ``full`` (``vs_full``) is the mean over seeds and shapes with a 95 %
+percentile-bootstrap interval that resamples the shapes (the same for both rows) and each row's
+training seeds on its own (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`); each
+interval records what it resampled (``resampled``, ``n_seeds``). A seed-free row (``coarse``,
+``no-train``: every seed reuses the first seed's result) is one run.
 The efficiency measure: for each trained row and seed, the first evaluated step whose curve
 Chamfer-L1 reaches (1 − improvement) · CD(coarse) on the curve shapes (None: not within the
 budget); the report gives the ``cross-attn`` / ``full`` and ``no-tm`` / ``full`` ratios. The
@@ -18,13 +23,19 @@ import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.experiments.frechet import MultiViewFeatures, kid_label_of, load_features, multiview_difference_fn
-from dg3dlab.experiments.stats import bootstrap_set_difference, paired_bootstrap
+from dg3dlab.experiments.stats import hierarchical_bootstrap, hierarchical_set_difference
 from dg3dlab.metrics import KEYS, LABELS
 
 METRICS = KEYS + ("fd",)
 LOWER_IS_BETTER = {"chamfer_l1", "chamfer_l2", "fd", "kid"}
 REFERENCE_ROW = "full"
 N_BOOT = 1000          # bootstrap resamples of the per-shape intervals (and 500 for KID's)
+
+#: what an interval resampled, as ablation.json records it (``resampled``)
+SHAPES_AND_SEEDS = "shapes and seeds"
+SHAPES_AND_PAIRED_SEEDS = "shapes and seeds, one seed draw for both (the same models at two settings)"
+SHAPES = "shapes"                          # one run per row: nothing else to resample
+SHAPES_SEEDS_AVERAGED = "shapes (seeds averaged)"   # a KID interval kept from the report of the run
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
 PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
@@ -58,63 +69,86 @@ def _mean_curve(curves: list[list[dict]]) -> list[dict]:
     return out
 
 
-def _per_shape_mean(rs: list[dict], key: str, metrics: str = "metrics") -> np.ndarray:
-    """A row's per-shape values of ``key``, averaged over its seeds (shape-paired with any row)."""
-    return np.mean([[shape[key] for shape in r[metrics]["per_shape"]] for r in rs], axis=0)
+def run_seeds(results: dict, row: str, seeds: list[int]) -> list[int]:
+    """The seeds of ``row``'s distinct runs: all of ``seeds``, but only the first for a seed-free
+    row, whose other seeds reuse that result (``reused_from_seed``) and are no further runs."""
+    own = [s for s in seeds if "reused_from_seed" not in results[(row, s)]]
+    return own or list(seeds[:1])
 
 
-def _interval_dict(interval) -> dict:
+def _per_shape(rs: list[dict], key: str, metrics: str = "metrics") -> np.ndarray:
+    """(runs, shapes): the per-shape values of ``key`` of each of a row's runs (shape-paired with
+    any row)."""
+    return np.array([[shape[key] for shape in r[metrics]["per_shape"]] for r in rs], np.float64)
+
+
+def _interval_dict(interval, n_row: int, n_ref: int, paired_seeds: bool = False) -> dict:
+    """An interval of ablation.json, with how many runs of each side it resampled and what."""
+    resampled = SHAPES if max(n_row, n_ref) == 1 else SHAPES_AND_PAIRED_SEEDS if paired_seeds else SHAPES_AND_SEEDS
     return {"estimate": interval.estimate, "low": interval.low, "high": interval.high,
-            "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n}
+            "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n,
+            "n_seeds": {"row": n_row, "reference": n_ref}, "resampled": resampled}
 
 
-def _seed_averaged_kid(features: dict, row: str, seeds: list[int]):
-    """``fn(idx) -> (row KID, full KID)`` on the shapes ``idx``, each averaged over the seeds
-    (:func:`~dg3dlab.experiments.frechet.multiview_difference_fn` per seed)."""
+def _per_seed_kid(features: dict, row: str, row_seeds: list[int], ref_seeds: list[int]):
+    """``fn(idx) -> (row KIDs, full KIDs)`` on the shapes ``idx``: the KID of each of the row's
+    runs (``row_seeds``) and of each of full's (``ref_seeds``) against the fine shapes ``idx``
+    (:func:`~dg3dlab.experiments.frechet.multiview_difference_fn` per seed), for
+    :func:`~dg3dlab.experiments.stats.hierarchical_set_difference`."""
     fine = MultiViewFeatures(features["fine"], "")
-    fns = [multiview_difference_fn(MultiViewFeatures(features[(row, s)], ""),
-                                   MultiViewFeatures(features[(REFERENCE_ROW, s)], ""), fine, "kid")
-           for s in seeds]
+    fns = {s: multiview_difference_fn(MultiViewFeatures(features[(row, s)], ""),
+                                      MultiViewFeatures(features[(REFERENCE_ROW, s)], ""), fine, "kid")
+           for s in sorted(set(row_seeds) | set(ref_seeds))}
 
     def fn(idx):
-        values = np.array([f(idx) for f in fns])                        # (seeds, 2)
-        return float(values[:, 0].mean()), float(values[:, 1].mean())
+        values = {s: f(idx) for s, f in fns.items()}                    # seed: (row, full)
+        return [values[s][0] for s in row_seeds], [values[s][1] for s in ref_seeds]
     return fn
 
 
 def compare_to_reference(results: dict, rows: list[str], seeds: list[int], features=None,
                          n_boot: int = N_BOOT) -> dict:
-    """Per row, the paired difference against ``full`` of every per-shape metric (seeds averaged
-    per shape first) with its 95 % bootstrap interval over shapes; and of KID when the render
-    features are given (``features`` {(row, seed) or "fine": (V, N, D) array}). A row "differs"
-    from ``full`` on a metric only where its interval excludes 0."""
+    """Per row, its difference against ``full`` of every per-shape metric — the mean over its
+    runs and the shapes minus full's — with a 95 % two-level bootstrap interval: each resample
+    draws the shapes (the same for both rows) and, for each row on its own, its runs
+    (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`; a seed-free row is one run,
+    :func:`run_seeds`). And of KID when the render features are given (``features`` {(row, seed)
+    or "fine": (V, N, D) array}), resampling shape sets and runs the same way
+    (:func:`~dg3dlab.experiments.stats.hierarchical_set_difference`). A row "differs" from
+    ``full`` on a metric only where its interval excludes 0."""
     if REFERENCE_ROW not in rows:
         return {}
-    ref = [results[(REFERENCE_ROW, s)] for s in seeds]
+    ref_seeds = run_seeds(results, REFERENCE_ROW, seeds)
+    ref = [results[(REFERENCE_ROW, s)] for s in ref_seeds]
     out = {}
     with_kid = features is not None and "fine" in features and features["fine"].shape[1] >= 3
     for row in rows:
         if row == REFERENCE_ROW:
             continue
-        rs = [results[(row, s)] for s in seeds]
-        diffs = {k: _interval_dict(paired_bootstrap(_per_shape_mean(rs, k), _per_shape_mean(ref, k),
-                                                    n_boot=n_boot)) for k in KEYS}
+        row_seeds = run_seeds(results, row, seeds)
+        rs = [results[(row, s)] for s in row_seeds]
+        sizes = (len(rs), len(ref))
+        diffs = {k: _interval_dict(hierarchical_bootstrap(_per_shape(rs, k), _per_shape(ref, k),
+                                                          n_boot=n_boot), *sizes) for k in KEYS}
         if with_kid and all((r, s) in features for r in (row, REFERENCE_ROW) for s in seeds):
-            diffs["kid"] = _interval_dict(bootstrap_set_difference(
-                _seed_averaged_kid(features, row, seeds), features["fine"].shape[1],
-                n_boot=min(n_boot, 500)))
+            diffs["kid"] = _interval_dict(hierarchical_set_difference(
+                _per_seed_kid(features, row, row_seeds, ref_seeds), features["fine"].shape[1],
+                *sizes, n_boot=min(n_boot, 500)), *sizes)
         out[row] = diffs
     return out
 
 
 def _paper_inference_summary(rs: list[dict], metrics: tuple[str, ...]) -> dict:
     """``full`` at the paper's inference settings: those settings, each metric's statistics over
-    seeds, and the paired difference (paper's − ours) of every per-shape metric."""
+    seeds, and the difference (paper's − ours) of every per-shape metric with its 95 % interval
+    over shapes and seeds — one seed draw for both, as each seed's model is evaluated at both
+    settings (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`, ``paired_seeds``)."""
     paper = [r["metrics_paper_inference"] for r in rs]
     return {"settings": rs[0]["paper_inference"],
             "metrics": {k: _stats([m[k] for m in paper]) for k in metrics if k in paper[0]},
-            "vs_ours": {k: _interval_dict(paired_bootstrap(
-                _per_shape_mean(rs, k, "metrics_paper_inference"), _per_shape_mean(rs, k)))
+            "vs_ours": {k: _interval_dict(hierarchical_bootstrap(
+                _per_shape(rs, k, "metrics_paper_inference"), _per_shape(rs, k),
+                paired_seeds=True), len(rs), len(rs), paired_seeds=True)
                 for k in KEYS}}
 
 
@@ -240,9 +274,12 @@ def _paper_inference_table(summary: dict, r: dict) -> list[str]:
     """The lines comparing row ``r`` at the paper's inference settings with ours (Δ paired over shapes)."""
     pi, st, ours = r["paper_inference"], r["paper_inference"]["settings"], summary["inference"]
     vs_ours = {"vs_full": pi["vs_ours"]}
+    over = "shapes"
+    if pi["vs_ours"]["chamfer_l1"].get("resampled") == SHAPES_AND_PAIRED_SEEDS:
+        over = "shapes and seeds (each seed's model at both settings: one draw of seeds for both)"
     return ["", f"`{r['name']}` at the paper's inference settings (noise level {st['noise_level']}, "
                 f"guidance {st['guidance']}) beside ours (noise level {ours['noise_level']}, guidance "
-                f"{ours['guidance']}); Δ = paper's − ours, paired over shapes:",
+                f"{ours['guidance']}); Δ = paper's − ours with its 95 % interval, resampling {over}:",
             "", f"| settings | CD-L1 ↓ | F@0.01 ↑ | {summary['fd_label']} ↓ |", "|---|---|---|---|",
             f"| ours | {_fmt(r['metrics']['chamfer_l1'], 4)} | {_fmt(r['metrics']['fscore'], 3)} | "
             f"{_fmt(r['metrics']['fd'], 2)} |",
@@ -261,22 +298,43 @@ def _ratio_text(eff: dict) -> str:
     return ", ".join(one(k, v) for k, v in eff["ratios"].items()) or "none (no cross-attn or no-tm row)"
 
 
+def _delta_text(summary: dict, kid_label: str | None) -> str:
+    """How the Δ columns were made: what their intervals resampled, from the intervals' records."""
+    deltas = [r["vs_full"] for r in summary["rows"] if r.get("vs_full")]
+    seeds = any(d[k].get("resampled", SHAPES) != SHAPES for d in deltas for k in KEYS if k in d)
+    if seeds:
+        text = ("Δ: the row minus `full`, mean over seeds and shapes, and its 95 % percentile-bootstrap "
+                "interval over shapes and seeds: each resample draws the shapes (the same for both rows) "
+                "and each row's training seeds on its own, so training noise is in the interval "
+                "(a seed-free row, `coarse` or `no-train`, is one run)")
+    else:
+        text = ("Δ: the row minus `full`, mean over shapes, and its 95 % percentile-bootstrap interval "
+                "over shapes (one run per row)")
+    kids = [d["kid"] for d in deltas if "kid" in d]
+    if kid_label and kids:
+        if any(k.get("resampled", SHAPES_SEEDS_AVERAGED) == SHAPES_SEEDS_AVERAGED for k in kids):
+            text += (f"; {kid_label}'s Δ resamples shape sets only, its seeds averaged: the render "
+                     "features that resampling its seeds needs are not kept with the stored results, so "
+                     "it is the interval the runs' own report gave, without training noise")
+        else:
+            text += f"; {kid_label}'s Δ resamples shape sets {'and seeds ' if seeds else ''}the same way"
+    return text + "."
+
+
 def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
     """The closing lines: the protocol, the evaluation set, how to read Δ and ≠, and the efficiency."""
     fd, eff = summary["fd_label"], summary["efficiency"]
     ev = summary.get("evaluation") or {}
     where = (f"{ev.get('n_shapes', summary['config']['eval_shapes'])} shapes of "
              f"{ev.get('root', 'the held-out split')} (split: {ev.get('split') or 'all pairs'})")
-    resampled = f"{kid_label}: resampled shape sets" if kid_label else "per-shape metrics"
     image_metrics = f"{fd} and {kid_label}" if kid_label else fd
     if eff["improvement"] == 0:
         target = "(the coarse input's own CD), "
     else:
         target = f"(coarse improved by {eff['improvement']:.0%}), "
     return ["", f"Protocol: {summary.get('protocol', 'as configured')}. Evaluated on {where}. "
-            f"Values: mean ± sample std over {len(summary['seeds'])} seed(s) (training noise). Δ: the "
-            "row minus `full` per shape (seeds averaged), mean and 95 % percentile-bootstrap interval "
-            f"over shapes ({resampled}); "
+            f"Values: mean ± sample std over {len(summary['seeds'])} seed(s) (training noise). "
+            f"{_delta_text(summary, kid_label)} "
             "**≠** marks an interval that excludes 0 — only there does a row differ from `full`. "
             f"↓ for CD, {image_metrics}, ↑ otherwise. The paper's FID "
             "(Table 2, 350 Objaverse objects, ~100k steps) is quoted for direction only.",
@@ -287,7 +345,7 @@ def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
 
 def markdown_table(summary: dict) -> str:
     """ablation.md: the main table (CD-L1, F@0.01, FD, KID: mean ± std over seeds, and each row's
-    paired difference against ``full`` with its 95 % interval over shapes), the other metrics,
+    difference against ``full`` with its 95 % interval over shapes and seeds), the other metrics,
     ``full`` at the paper's inference settings, then how to read it and the efficiency ratios."""
     kid_label = kid_label_of(summary["fd_label"]) if "kid" in summary.get("metric_keys", []) else None
     lines = _main_table(summary, kid_label) + [""] + _other_metrics_table(summary)
@@ -396,12 +454,46 @@ def _stored_features(out: Path, rows: list[str], seeds: list[int], results: dict
     return found
 
 
+def _same_runs(now: dict, then: dict, name: str) -> bool:
+    """Whether row ``name`` and ``full`` hold the same runs in two summaries: the same suite (config,
+    VAE, data, evaluation, seeds, feature label) and the same per-seed KID values."""
+    suite = ("config", "vae_sha256", "data", "evaluation", "seeds", "fd_label")
+    if any(now.get(k) != then.get(k) for k in suite):
+        return False
+    rows_now = {r["name"]: r for r in now["rows"]}
+    rows_then = {r["name"]: r for r in then.get("rows", [])}
+    return all(n in rows_then and (rows_now[n]["metrics"].get("kid") or {}).get("per_seed") is not None
+               and rows_now[n]["metrics"]["kid"]["per_seed"] == rows_then[n]["metrics"].get("kid", {}).get("per_seed")
+               for n in (name, REFERENCE_ROW))
+
+
+def keep_stored_kid(summary: dict, previous: dict | None) -> dict:
+    """Give a row without a KID interval (its render features are not stored: they are not kept
+    with the results) the one ``previous`` — the ablation.json this report replaces — held for
+    the same runs (:func:`_same_runs`), recorded as resampling shapes with seeds averaged unless it
+    says otherwise. Returns ``summary``."""
+    if not previous:
+        return summary
+    then = {r["name"]: r for r in previous.get("rows", [])}
+    for row in summary["rows"]:
+        vs, old = row.get("vs_full"), ((then.get(row["name"]) or {}).get("vs_full") or {}).get("kid")
+        if vs is None or "kid" in vs or not old or not _same_runs(summary, previous, row["name"]):
+            continue
+        sizes = vs[KEYS[0]]["n_seeds"]
+        vs["kid"] = {**old, "n_seeds": old.get("n_seeds", sizes),
+                     "resampled": old.get("resampled", SHAPES_SEEDS_AVERAGED)}
+    return summary
+
+
 def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
                  preset: str | None) -> dict:
     """Write ablation.{json,csv,md}, bars.png and curves.png into ``out``; returns the summary
-    (:func:`summarise_ablation`)."""
+    (:func:`summarise_ablation`). Where the render features are gone, the KID intervals of the
+    ablation.json being replaced stay for the same runs (:func:`keep_stored_kid`)."""
     summary = summarise_ablation(results, rows, seeds, cfg, identity, preset,
                                  _stored_features(out, rows, seeds, results))
+    stored = Path(out) / "ablation.json"
+    keep_stored_kid(summary, json.loads(stored.read_text()) if stored.is_file() else None)
     atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
     atomic_write_text(out / "ablation.csv", csv_table(summary))
     atomic_write_text(out / "ablation.md", markdown_table(summary))

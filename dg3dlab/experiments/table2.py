@@ -2,8 +2,9 @@
 against ``full`` in the paper and in every ablation folder given, with our intervals.
 
 The paper gives one FID per row (no interval); a row is "worse" there when its FID is above
-``full``'s. Ours: a row is "worse" / "better" than ``full`` only when the 95 % paired-bootstrap
-interval of its per-shape difference (``vs_full`` in ablation.json) excludes 0, else "tie".
+``full``'s. Ours: a row is "worse" / "better" than ``full`` only when the 95 % bootstrap interval
+of its difference (``vs_full`` in ablation.json: over shapes and each row's seeds, or what the
+interval's ``resampled`` says) excludes 0, else "tie".
 Written by ``dg3dlab table2`` as table2.md and table2.png.
 """
 
@@ -84,6 +85,24 @@ def agreement(paper: str, ours: dict) -> str:
     return "yes" if all(hits) else "no" if not any(hits) else "partly"
 
 
+def resampled_text(summaries: dict[str, dict], keys: tuple[str, ...] = COMPARED) -> str:
+    """What the compared intervals resampled, from their ``resampled`` records: e.g. "CD-L1: shapes
+    and seeds; KID: shapes (seeds averaged)" ("shapes" for an interval that records nothing,
+    made before intervals resampled seeds)."""
+    parts = []
+    for key in keys:
+        seen = []
+        for s in summaries.values():
+            for r in s["rows"]:
+                iv = (r.get("vs_full") or {}).get(key)
+                what = iv.get("resampled", "shapes") if iv else None
+                if what and what not in seen:
+                    seen.append(what)
+        if seen:
+            parts.append(f"{SHORT.get(key, key)}: {' or '.join(seen)}")
+    return "; ".join(parts) or "shapes"
+
+
 def _interval_text(interval: dict | None, digits: int) -> str:
     if not interval:
         return "–"
@@ -112,7 +131,9 @@ def markdown(summaries: dict[str, dict]) -> str:
                       dirs, agreement(e["paper"], p)]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Directions: CD-L1/KID of the row against `full` — worse or better only where the 95 % "
-              "paired-bootstrap interval over shapes excludes 0, else tie. The paper's column is its "
+              "percentile-bootstrap interval of the difference excludes 0, else tie. What the intervals "
+              f"resample — {resampled_text(summaries)}: the shapes are the same for both rows, and where "
+              "seeds are resampled each row's are drawn on their own. The paper's column is its "
               "Table 2 FID (350 Objaverse objects, one run, no interval) against its `full` (19.32), "
               "quoted for direction only. \"as paper?\": yes when both of our metrics go the paper's "
               "way, partly when one does, no when neither does.", ""]
@@ -129,8 +150,9 @@ def markdown(summaries: dict[str, dict]) -> str:
 
 
 def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
-    """A matplotlib Figure: each row's Δ ``key`` vs full (row − full, seeds averaged) with its 95 %
-    interval over shapes, one marker per protocol, the paper's direction beside the row's name.
+    """A matplotlib Figure: each row's Δ ``key`` vs full (row − full, mean over seeds and shapes)
+    with its 95 % interval (over what :func:`resampled_text` says), one marker per protocol, the
+    paper's direction beside the row's name.
 
     ``key``: any metric of ``vs_full`` (chamfer_l1, chamfer_l2, fscore, fscore_02, iou,
     normal_consistency, kid). The x axis is symmetric-log, linear within the median interval
@@ -167,7 +189,8 @@ def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
     if linthresh and low < 0:   # widen the left side to a labelled decade beyond the linear part
         ax.set_xlim(-(10.0 ** math.ceil(math.log10(max(-low, 1.5 * linthresh)))), high)
     sense = "> 0 is worse" if key in LOWER_IS_BETTER else "> 0 is better"
-    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over shapes")
+    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over "
+                  f"{resampled_text(summaries, (key,)).split(': ', 1)[-1]}")
     ax.set_title("Table 2: each row against full, under each decoder protocol", fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="lower left")

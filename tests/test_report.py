@@ -1,0 +1,160 @@
+"""The ablation report's intervals: what they resample (shapes and each row's seeds), what they
+record, what the tables say about it, and the KID intervals kept where the features are gone."""
+
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+
+from dg3dlab.experiments.ablation import ABLATION_PRESETS
+from dg3dlab.experiments.frechet import MultiViewFeatures, multiview_difference_fn
+from dg3dlab.experiments.report import (N_BOOT, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_AND_SEEDS,
+                                        SHAPES_SEEDS_AVERAGED, keep_stored_kid, markdown_table,
+                                        summarise_ablation)
+from dg3dlab.experiments.stats import hierarchical_bootstrap, hierarchical_set_difference, paired_bootstrap
+from dg3dlab.metrics import KEYS
+
+CFG = ABLATION_PRESETS["smoke"]
+IDENTITY = {"config": asdict(CFG), "vae_sha256": "ab", "data": {}, "features": "FD-HOG"}
+N = 12
+
+
+def _result(values, seed, kid=None, trained=True, paper=None):
+    """A result whose every per-shape metric on shape i is ``values[i]``."""
+    per_shape = [{k: float(v) for k in KEYS} for v in values]
+    metrics = {**{k: float(np.mean(values)) for k in KEYS}, "fd": 1.0, "failures": 0, "per_shape": per_shape}
+    if kid is not None:
+        metrics["kid"] = kid
+    out = {"seed": seed, "metrics": metrics, "train_seconds": 3.0 if trained else 0.0, "seconds": 1.0,
+           "curve": [{"step": 0, "chamfer_l1": 0.02}, {"step": 5, "chamfer_l1": 0.01}] if trained else [],
+           "curve_coarse_chamfer_l1": 0.015, "inference": {"noise_level": 0, "guidance": 1.0}}
+    if paper is not None:
+        out["paper_inference"] = {"noise_level": 100, "guidance": 4.0}
+        out["metrics_paper_inference"] = {**metrics, "per_shape": [{k: float(v) for k in KEYS} for v in paper]}
+    return out
+
+
+@pytest.fixture(scope="module")
+def suite():
+    """coarse (seed-free: seeds 1, 2 reuse seed 0), no-image and full over 3 seeds, each run
+    shifted by its own offset; full also at the paper's inference settings."""
+    rng = np.random.default_rng(0)
+    shape = rng.normal(0.01, 0.002, N)
+    values = {("no-image", s): shape + rng.normal(0, 0.001) + rng.normal(0, 1e-4, N) for s in range(3)}
+    values.update({("full", s): shape + rng.normal(0, 0.001) + rng.normal(0, 1e-4, N) for s in range(3)})
+    paper = {s: values[("full", s)] + 2e-4 + rng.normal(0, 1e-4, N) for s in range(3)}
+    coarse = shape + 0.004
+    results = {}
+    for s in range(3):
+        results[("coarse", s)] = {**_result(coarse, s, trained=False), **({"reused_from_seed": 0} if s else {})}
+        results[("no-image", s)] = _result(values[("no-image", s)], s)
+        results[("full", s)] = _result(values[("full", s)], s, paper=paper[s])
+    return results, values, paper, coarse
+
+
+def test_every_per_shape_interval_resamples_shapes_and_each_rows_seeds(suite):
+    results, values, _, _ = suite
+    summary = summarise_ablation(results, ["coarse", "no-image", "full"], [0, 1, 2], CFG, IDENTITY, "smoke")
+    rows = {r["name"]: r for r in summary["rows"]}
+    a = np.array([values[("no-image", s)] for s in range(3)])
+    b = np.array([values[("full", s)] for s in range(3)])
+    expect = hierarchical_bootstrap(a, b, n_boot=N_BOOT)
+    for key in KEYS:
+        d = rows["no-image"]["vs_full"][key]
+        assert (d["estimate"], d["low"], d["high"]) == (expect.estimate, expect.low, expect.high)
+        assert d["resampled"] == SHAPES_AND_SEEDS and d["n_seeds"] == {"row": 3, "reference": 3}
+        assert d["n_shapes"] == N and d["excludes_zero"] == expect.excludes_zero
+    # wider than the interval of the seed-averaged shapes alone, which leaves the runs' noise out
+    flat = paired_bootstrap(a.mean(0), b.mean(0), n_boot=N_BOOT)
+    assert expect.width > 2 * flat.width
+    # the seed-free row is one run against full's three
+    c = rows["coarse"]["vs_full"]["chamfer_l1"]
+    assert c["n_seeds"] == {"row": 1, "reference": 3}
+    one = hierarchical_bootstrap(suite[3], b, n_boot=N_BOOT)
+    assert (c["estimate"], c["low"], c["high"]) == pytest.approx((one.estimate, one.low, one.high), abs=1e-15)
+
+
+def test_the_paper_inference_difference_draws_one_set_of_seeds_for_both(suite):
+    results, values, paper, _ = suite
+    summary = summarise_ablation(results, ["coarse", "no-image", "full"], [0, 1, 2], CFG, IDENTITY, "smoke")
+    vs = summary["rows"][2]["paper_inference"]["vs_ours"]["chamfer_l1"]
+    a = np.array([paper[s] for s in range(3)])
+    b = np.array([values[("full", s)] for s in range(3)])
+    expect = hierarchical_bootstrap(a, b, paired_seeds=True)
+    assert (vs["estimate"], vs["low"], vs["high"]) == (expect.estimate, expect.low, expect.high)
+    assert vs["resampled"] == SHAPES_AND_PAIRED_SEEDS and vs["n_seeds"] == {"row": 3, "reference": 3}
+    text = markdown_table(summary)
+    assert "resampling shapes and seeds (each seed's model at both settings" in text
+
+
+def test_one_seed_is_the_shapes_only_interval_and_the_caption_says_so(suite):
+    results, values, _, _ = suite
+    one = {k: v for k, v in results.items() if k[1] == 0}
+    summary = summarise_ablation(one, ["no-image", "full"], [0], CFG, IDENTITY, "smoke")
+    d = summary["rows"][0]["vs_full"]["chamfer_l1"]
+    expect = paired_bootstrap(values[("no-image", 0)], values[("full", 0)], n_boot=N_BOOT)
+    assert (d["estimate"], d["low"], d["high"]) == (expect.estimate, expect.low, expect.high)
+    assert d["resampled"] == SHAPES
+    text = markdown_table(summary)
+    assert "interval over shapes (one run per row)" in text and "seeds averaged" not in text
+
+
+def test_the_caption_names_shapes_and_seeds(suite):
+    results = suite[0]
+    text = markdown_table(summarise_ablation(results, ["coarse", "no-image", "full"], [0, 1, 2], CFG,
+                                             IDENTITY, "smoke"))
+    assert "interval over shapes and seeds" in text and "each row's training seeds on its own" in text
+    assert "per shape (seeds averaged)" not in text
+
+
+def _with_kid(results, rng):
+    """The results with a KID per run, and render features (2 views, N shapes, 8 dims) per run."""
+    features = {"fine": rng.random((2, N, 8))}
+    out = {}
+    for (row, s), r in results.items():
+        source = r.get("reused_from_seed", s)
+        features[(row, s)] = features.get((row, source), features["fine"] + rng.normal(0, 0.2, (2, N, 8)))
+        out[(row, s)] = {**r, "metrics": {**r["metrics"], "kid": 0.001 * (1 + s)}}
+    return out, features
+
+
+def test_kid_resamples_shape_sets_and_seeds(suite):
+    results, features = _with_kid(suite[0], np.random.default_rng(1))
+    summary = summarise_ablation(results, ["coarse", "no-image", "full"], [0, 1, 2], CFG, IDENTITY, "smoke",
+                                 features)
+    rows = {r["name"]: r for r in summary["rows"]}
+    fine = MultiViewFeatures(features["fine"], "")
+    fns = [multiview_difference_fn(MultiViewFeatures(features[("no-image", s)], ""),
+                                   MultiViewFeatures(features[("full", s)], ""), fine, "kid") for s in range(3)]
+
+    def fn(idx):
+        values = [f(idx) for f in fns]
+        return [v[0] for v in values], [v[1] for v in values]
+    expect = hierarchical_set_difference(fn, N, 3, 3, n_boot=500)
+    kid = rows["no-image"]["vs_full"]["kid"]
+    assert (kid["estimate"], kid["low"], kid["high"]) == pytest.approx((expect.estimate, expect.low, expect.high),
+                                                                       abs=1e-15)
+    assert kid["resampled"] == SHAPES_AND_SEEDS and rows["coarse"]["vs_full"]["kid"]["n_seeds"]["row"] == 1
+    assert "KID-HOG's Δ resamples shape sets and seeds the same way" in markdown_table(summary)
+
+
+def test_a_kid_interval_of_the_same_runs_is_kept_when_the_features_are_gone(suite):
+    results, features = _with_kid(suite[0], np.random.default_rng(2))
+    rows = ["coarse", "no-image", "full"]
+    previous = summarise_ablation(results, rows, [0, 1, 2], CFG, IDENTITY, "smoke", features)
+    for r in previous["rows"]:            # as a report made before intervals resampled seeds
+        for d in (r.get("vs_full") or {}).values():
+            del d["resampled"], d["n_seeds"]
+    now = keep_stored_kid(summarise_ablation(results, rows, [0, 1, 2], CFG, IDENTITY, "smoke"), previous)
+    kept = now["rows"][1]["vs_full"]["kid"]
+    assert kept["estimate"] == previous["rows"][1]["vs_full"]["kid"]["estimate"]
+    assert kept["resampled"] == SHAPES_SEEDS_AVERAGED and kept["n_seeds"] == {"row": 3, "reference": 3}
+    assert now["rows"][0]["vs_full"]["kid"]["n_seeds"] == {"row": 1, "reference": 3}
+    text = markdown_table(now)
+    assert "KID-HOG's Δ resamples shape sets only, its seeds averaged" in text
+    # other runs (another KID per seed) or another suite: nothing is kept
+    other = {k: {**r, "metrics": {**r["metrics"], "kid": 0.5}} for k, r in results.items()}
+    fresh = keep_stored_kid(summarise_ablation(other, rows, [0, 1, 2], CFG, IDENTITY, "smoke"), previous)
+    assert all("kid" not in (r.get("vs_full") or {}) for r in fresh["rows"])
+    moved = summarise_ablation(results, rows, [0, 1, 2], CFG, {**IDENTITY, "vae_sha256": "cd"}, "smoke")
+    assert all("kid" not in (r.get("vs_full") or {}) for r in keep_stored_kid(moved, previous)["rows"])
