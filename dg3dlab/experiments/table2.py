@@ -16,7 +16,7 @@ from pathlib import Path
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.core.errors import UsageError
-from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW
+from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW, SHAPES_SEEDS_AVERAGED
 from dg3dlab.metrics import LABELS
 
 # The metrics whose direction is compared with the paper's FID: the geometry one we trust most
@@ -103,6 +103,16 @@ def resampled_text(summaries: dict[str, dict], keys: tuple[str, ...] = COMPARED)
     return "; ".join(parts) or "shapes"
 
 
+def _kept_note(summaries: dict[str, dict]) -> str:
+    """", …" naming the intervals kept from a run's own report with seeds averaged, or ""."""
+    kept = sorted({SHORT.get(k, k) for s in summaries.values() for r in s["rows"]
+                   for k, iv in (r.get("vs_full") or {}).items() if iv.get("resampled") == SHAPES_SEEDS_AVERAGED})
+    if not kept:
+        return ""
+    return (f"; a {' or '.join(kept)} interval that averages the seeds is the one the runs' own report "
+            "gave (resampling its seeds needs the render features, which are not kept with the results)")
+
+
 def _interval_text(interval: dict | None, digits: int) -> str:
     if not interval:
         return "–"
@@ -132,8 +142,9 @@ def markdown(summaries: dict[str, dict]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Directions: CD-L1/KID of the row against `full` — worse or better only where the 95 % "
               "percentile-bootstrap interval of the difference excludes 0, else tie. What the intervals "
-              f"resample — {resampled_text(summaries)}: the shapes are the same for both rows, and where "
-              "seeds are resampled each row's are drawn on their own. The paper's column is its "
+              f"resample, per metric — {resampled_text(summaries)}. The shapes are the same for both rows, "
+              "and where seeds are resampled each row's are drawn on their own"
+              f"{_kept_note(summaries)}. The paper's column is its "
               "Table 2 FID (350 Objaverse objects, one run, no interval) against its `full` (19.32), "
               "quoted for direction only. \"as paper?\": yes when both of our metrics go the paper's "
               "way, partly when one does, no when neither does.", ""]
