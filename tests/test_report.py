@@ -158,3 +158,9 @@ def test_a_kid_interval_of_the_same_runs_is_kept_when_the_features_are_gone(suit
     assert all("kid" not in (r.get("vs_full") or {}) for r in fresh["rows"])
     moved = summarise_ablation(results, rows, [0, 1, 2], CFG, {**IDENTITY, "vae_sha256": "cd"}, "smoke")
     assert all("kid" not in (r.get("vs_full") or {}) for r in keep_stored_kid(moved, previous)["rows"])
+
+
+def test_a_record_without_an_evaluation_field_reads_as_the_held_out_split(suite):
+    summary = summarise_ablation(suite[0], ["no-image", "full"], [0, 1, 2], CFG, IDENTITY, "smoke")
+    summary["evaluation"] = None          # results made before eval_split was recorded
+    assert f"Evaluated on {CFG.eval_shapes} shapes of the held-out split. " in markdown_table(summary)

@@ -326,7 +326,8 @@ def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
     fd, eff = summary["fd_label"], summary["efficiency"]
     ev = summary.get("evaluation") or {}
     where = (f"{ev.get('n_shapes', summary['config']['eval_shapes'])} shapes of "
-             f"{ev.get('root', 'the held-out split')} (split: {ev.get('split') or 'all pairs'})")
+             f"{ev.get('root', 'the held-out split')} (split: {ev.get('split') or 'all pairs'})" if ev
+             else f"{summary['config']['eval_shapes']} shapes of the held-out split")   # a record older than these fields
     image_metrics = f"{fd} and {kid_label}" if kid_label else fd
     if eff["improvement"] == 0:
         target = "(the coarse input's own CD), "
