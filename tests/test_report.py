@@ -8,10 +8,10 @@ import pytest
 
 from dg3dlab.experiments.ablation import ABLATION_PRESETS
 from dg3dlab.experiments.frechet import MultiViewFeatures, multiview_difference_fn
-from dg3dlab.experiments.report import (N_BOOT, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_AND_SEEDS,
-                                        SHAPES_SEEDS_AVERAGED, keep_stored_kid, markdown_table,
-                                        summarise_ablation)
+from dg3dlab.experiments.report import markdown_table, summarise_ablation
 from dg3dlab.experiments.stats import hierarchical_bootstrap, hierarchical_set_difference, paired_bootstrap
+from dg3dlab.experiments.versus import (N_BOOT, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_AND_SEEDS,
+                                        SHAPES_SEEDS_AVERAGED, keep_stored_kid)
 from dg3dlab.metrics import KEYS
 
 CFG = ABLATION_PRESETS["smoke"]

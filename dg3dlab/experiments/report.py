@@ -3,9 +3,9 @@
 Numbers across seeds: mean, sample standard deviation (0 for one seed) and every seed's value.
 A row's difference from ``full`` (``vs_full``) is the mean over seeds and shapes with a 95 %
 percentile-bootstrap interval that resamples the shapes (the same for both rows) and each row's
-training seeds on its own (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`); each
-interval records what it resampled (``resampled``, ``n_seeds``). A seed-free row (``coarse``,
-``no-train``: every seed reuses the first seed's result) is one run.
+training seeds on its own (:mod:`dg3dlab.experiments.versus`); each interval records what it
+resampled (``resampled``, ``n_seeds``). A seed-free row (``coarse``, ``no-train``: every seed reuses
+the first seed's result) is one run.
 The efficiency measure: for each trained row and seed, the first evaluated step whose curve
 Chamfer-L1 reaches (1 − improvement) · CD(coarse) on the curve shapes (None: not within the
 budget); the report gives the ``cross-attn`` / ``full`` and ``no-tm`` / ``full`` ratios. The
@@ -22,20 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
-from dg3dlab.experiments.frechet import MultiViewFeatures, kid_label_of, load_features, multiview_difference_fn
-from dg3dlab.experiments.stats import hierarchical_bootstrap, hierarchical_set_difference
+from dg3dlab.experiments.frechet import kid_label_of, load_features
+from dg3dlab.experiments.versus import (REFERENCE_ROW, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_SEEDS_AVERAGED,
+                                        compare_to_reference, keep_stored_kid, paper_inference_vs_ours)
 from dg3dlab.metrics import KEYS, LABELS
 
 METRICS = KEYS + ("fd",)
 LOWER_IS_BETTER = {"chamfer_l1", "chamfer_l2", "fd", "kid"}
-REFERENCE_ROW = "full"
-N_BOOT = 1000          # bootstrap resamples of the per-shape intervals (and 500 for KID's)
-
-#: what an interval resampled, as ablation.json records it (``resampled``)
-SHAPES_AND_SEEDS = "shapes and seeds"
-SHAPES_AND_PAIRED_SEEDS = "shapes and seeds, one seed draw for both (the same models at two settings)"
-SHAPES = "shapes"                          # one run per row: nothing else to resample
-SHAPES_SEEDS_AVERAGED = "shapes (seeds averaged)"   # a KID interval kept from the report of the run
 
 # Paper Table 2 (FID ↓, 350 Objaverse objects, ~100k training steps on 40k objects).
 PAPER_FID = {"coarse": 20.33, "no-tm": 19.79, "no-image": 21.31, "no-noise-aug": 17.98,
@@ -69,87 +62,14 @@ def _mean_curve(curves: list[list[dict]]) -> list[dict]:
     return out
 
 
-def run_seeds(results: dict, row: str, seeds: list[int]) -> list[int]:
-    """The seeds of ``row``'s distinct runs: all of ``seeds``, but only the first for a seed-free
-    row, whose other seeds reuse that result (``reused_from_seed``) and are no further runs."""
-    own = [s for s in seeds if "reused_from_seed" not in results[(row, s)]]
-    return own or list(seeds[:1])
-
-
-def _per_shape(rs: list[dict], key: str, metrics: str = "metrics") -> np.ndarray:
-    """(runs, shapes): the per-shape values of ``key`` of each of a row's runs (shape-paired with
-    any row)."""
-    return np.array([[shape[key] for shape in r[metrics]["per_shape"]] for r in rs], np.float64)
-
-
-def _interval_dict(interval, n_row: int, n_ref: int, paired_seeds: bool = False) -> dict:
-    """An interval of ablation.json, with how many runs of each side it resampled and what."""
-    resampled = SHAPES if max(n_row, n_ref) == 1 else SHAPES_AND_PAIRED_SEEDS if paired_seeds else SHAPES_AND_SEEDS
-    return {"estimate": interval.estimate, "low": interval.low, "high": interval.high,
-            "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n,
-            "n_seeds": {"row": n_row, "reference": n_ref}, "resampled": resampled}
-
-
-def _per_seed_kid(features: dict, row: str, row_seeds: list[int], ref_seeds: list[int]):
-    """``fn(idx) -> (row KIDs, full KIDs)`` on the shapes ``idx``: the KID of each of the row's
-    runs (``row_seeds``) and of each of full's (``ref_seeds``) against the fine shapes ``idx``
-    (:func:`~dg3dlab.experiments.frechet.multiview_difference_fn` per seed), for
-    :func:`~dg3dlab.experiments.stats.hierarchical_set_difference`."""
-    fine = MultiViewFeatures(features["fine"], "")
-    fns = {s: multiview_difference_fn(MultiViewFeatures(features[(row, s)], ""),
-                                      MultiViewFeatures(features[(REFERENCE_ROW, s)], ""), fine, "kid")
-           for s in sorted(set(row_seeds) | set(ref_seeds))}
-
-    def fn(idx):
-        values = {s: f(idx) for s, f in fns.items()}                    # seed: (row, full)
-        return [values[s][0] for s in row_seeds], [values[s][1] for s in ref_seeds]
-    return fn
-
-
-def compare_to_reference(results: dict, rows: list[str], seeds: list[int], features=None,
-                         n_boot: int = N_BOOT) -> dict:
-    """Per row, its difference against ``full`` of every per-shape metric — the mean over its
-    runs and the shapes minus full's — with a 95 % two-level bootstrap interval: each resample
-    draws the shapes (the same for both rows) and, for each row on its own, its runs
-    (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`; a seed-free row is one run,
-    :func:`run_seeds`). And of KID when the render features are given (``features`` {(row, seed)
-    or "fine": (V, N, D) array}), resampling shape sets and runs the same way
-    (:func:`~dg3dlab.experiments.stats.hierarchical_set_difference`). A row "differs" from
-    ``full`` on a metric only where its interval excludes 0."""
-    if REFERENCE_ROW not in rows:
-        return {}
-    ref_seeds = run_seeds(results, REFERENCE_ROW, seeds)
-    ref = [results[(REFERENCE_ROW, s)] for s in ref_seeds]
-    out = {}
-    with_kid = features is not None and "fine" in features and features["fine"].shape[1] >= 3
-    for row in rows:
-        if row == REFERENCE_ROW:
-            continue
-        row_seeds = run_seeds(results, row, seeds)
-        rs = [results[(row, s)] for s in row_seeds]
-        sizes = (len(rs), len(ref))
-        diffs = {k: _interval_dict(hierarchical_bootstrap(_per_shape(rs, k), _per_shape(ref, k),
-                                                          n_boot=n_boot), *sizes) for k in KEYS}
-        if with_kid and all((r, s) in features for r in (row, REFERENCE_ROW) for s in seeds):
-            diffs["kid"] = _interval_dict(hierarchical_set_difference(
-                _per_seed_kid(features, row, row_seeds, ref_seeds), features["fine"].shape[1],
-                *sizes, n_boot=min(n_boot, 500)), *sizes)
-        out[row] = diffs
-    return out
-
-
 def _paper_inference_summary(rs: list[dict], metrics: tuple[str, ...]) -> dict:
     """``full`` at the paper's inference settings: those settings, each metric's statistics over
     seeds, and the difference (paper's − ours) of every per-shape metric with its 95 % interval
-    over shapes and seeds — one seed draw for both, as each seed's model is evaluated at both
-    settings (:func:`~dg3dlab.experiments.stats.hierarchical_bootstrap`, ``paired_seeds``)."""
+    over shapes and seeds (:func:`~dg3dlab.experiments.versus.paper_inference_vs_ours`)."""
     paper = [r["metrics_paper_inference"] for r in rs]
     return {"settings": rs[0]["paper_inference"],
             "metrics": {k: _stats([m[k] for m in paper]) for k in metrics if k in paper[0]},
-            "vs_ours": {k: _interval_dict(hierarchical_bootstrap(
-                _per_shape(rs, k, "metrics_paper_inference"), _per_shape(rs, k),
-                paired_seeds=True), len(rs), len(rs), paired_seeds=True)
-                for k in KEYS}}
+            "vs_ours": paper_inference_vs_ours(rs)}
 
 
 def _row_summary(row: str, rs: list[dict], seeds: list[int], metrics: tuple[str, ...], target: float,
@@ -453,37 +373,6 @@ def _stored_features(out: Path, rows: list[str], seeds: list[int], results: dict
             if f is not None and f.shape[:2] == fine.shape[:2]:
                 found[(row, seed)] = f
     return found
-
-
-def _same_runs(now: dict, then: dict, name: str) -> bool:
-    """Whether row ``name`` and ``full`` hold the same runs in two summaries: the same suite (config,
-    VAE, data, evaluation, seeds, feature label) and the same per-seed KID values."""
-    suite = ("config", "vae_sha256", "data", "evaluation", "seeds", "fd_label")
-    if any(now.get(k) != then.get(k) for k in suite):
-        return False
-    rows_now = {r["name"]: r for r in now["rows"]}
-    rows_then = {r["name"]: r for r in then.get("rows", [])}
-    return all(n in rows_then and (rows_now[n]["metrics"].get("kid") or {}).get("per_seed") is not None
-               and rows_now[n]["metrics"]["kid"]["per_seed"] == rows_then[n]["metrics"].get("kid", {}).get("per_seed")
-               for n in (name, REFERENCE_ROW))
-
-
-def keep_stored_kid(summary: dict, previous: dict | None) -> dict:
-    """Give a row without a KID interval (its render features are not stored: they are not kept
-    with the results) the one ``previous`` — the ablation.json this report replaces — held for
-    the same runs (:func:`_same_runs`), recorded as resampling shapes with seeds averaged unless it
-    says otherwise. Returns ``summary``."""
-    if not previous:
-        return summary
-    then = {r["name"]: r for r in previous.get("rows", [])}
-    for row in summary["rows"]:
-        vs, old = row.get("vs_full"), ((then.get(row["name"]) or {}).get("vs_full") or {}).get("kid")
-        if vs is None or "kid" in vs or not old or not _same_runs(summary, previous, row["name"]):
-            continue
-        sizes = vs[KEYS[0]]["n_seeds"]
-        vs["kid"] = {**old, "n_seeds": old.get("n_seeds", sizes),
-                     "resampled": old.get("resampled", SHAPES_SEEDS_AVERAGED)}
-    return summary
 
 
 def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,

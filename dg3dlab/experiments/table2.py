@@ -16,7 +16,8 @@ from pathlib import Path
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.core.errors import UsageError
-from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW, SHAPES_SEEDS_AVERAGED
+from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW
+from dg3dlab.experiments.versus import SHAPES_SEEDS_AVERAGED
 from dg3dlab.metrics import LABELS
 
 # The metrics whose direction is compared with the paper's FID: the geometry one we trust most
