@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from dg3dlab.data.config import pair_preset
@@ -41,17 +41,23 @@ class Models:
     pairs: Path | None     # the smoke pairs, when trained on the spot
 
 
-def smoke_setup(folder: str | Path, progress: bool = False) -> tuple[Path, Path]:
+def smoke_setup(folder: str | Path, progress: bool = False,
+                decoder: str | None = None) -> tuple[Path, Path]:
     """Smoke pairs and a smoke VAE trained on them, inside ``folder`` → (pair folder, VAE
     checkpoint): 6 pairs of the ``smoke`` pair preset with data seed 0 (pairs 0–2, 4, 5 train,
-    pair 3 is the held-out one) and the ``smoke`` VAE preset, seconds on a CPU. What is already
-    there is reused."""
+    pair 3 is the held-out one) and the ``smoke`` VAE preset, seconds on a CPU. ``decoder``
+    "global" (the preset's, None) or "local" (the ablation's ``local`` protocol needs it: the
+    smoke VAE with the classroom decoder's attention, its own checkpoint ``vae-local.pt``).
+    What is already there is reused."""
     folder = Path(folder)
-    pairs, vae = folder / "pairs", folder / "vae.pt"
+    model_cfg, train_cfg = vae_presets("smoke")
+    if decoder not in (None, model_cfg.decoder_attention):
+        model_cfg = replace(model_cfg, decoder_attention=decoder)
+    pairs = folder / "pairs"
+    vae = folder / ("vae.pt" if model_cfg.decoder_attention == "global" else f"vae-{decoder}.pt")
     if not (pairs / "manifest.json").exists():
         generate_pairs(pairs, 6, seed=0, config=pair_preset("smoke"), progress=progress)
     if not vae.exists():
-        model_cfg, train_cfg = vae_presets("smoke")
         train_vae(vae, model_cfg, train_cfg, pairs, progress=progress, preset="smoke")
     return pairs, vae
 

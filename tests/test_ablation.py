@@ -261,6 +261,7 @@ def test_the_code_digest_ignores_prose_and_sees_code():
 # What each row's name promises to change in the full method's flow training, and nothing else.
 ROW_CHANGES = {"no-tm": {"strategy"}, "sort": {"strategy"}, "ot": {"strategy"}, "no-image": {"image"},
                "no-noise-aug": {"noise_aug_max"}, "cross-attn": {"path"}, "diffusion": {"path"},
+               "diffusion-v": {"path"}, "diffusion-v-linear": {"path"},
                "no-pixel": {"pixel_aligned"}, "fixed-anchors": {"transport_anchors"},
                "anchor-transport": {"transport_anchors"}, "cross-attn-anchored": {"path", "anchor_features"},
                "diffusion-anchored": {"path", "anchor_features"}}
@@ -272,6 +273,7 @@ def test_each_row_changes_exactly_what_its_name_says(protocol):
 
     from dg3dlab.experiments.ablation import _row_flow_config
     from dg3dlab.refiner.config import VARIANTS
+    from dg3dlab.refiner.objectives import get_objective
 
     cfg = replace(ABLATION_PRESETS["classroom"], protocol=protocol)
     full = asdict(_row_flow_config(cfg, "full", 0))
@@ -284,7 +286,7 @@ def test_each_row_changes_exactly_what_its_name_says(protocol):
         expected = {k for k in ROW_CHANGES[row] if VARIANTS[row][k] != full[k]}
         if protocol:   # the protocol decides who sees anchors: under local, a noise start does
             expected.discard("anchor_features")
-            if protocol == "local" and VARIANTS[row].get("path") in ("noise", "diffusion"):
+            if protocol == "local" and get_objective(VARIANTS[row].get("path", "data")).starts_from_noise:
                 expected.add("anchor_features")
         assert changed == expected, (row, changed)
 
@@ -299,7 +301,24 @@ def test_the_protocols_fix_what_every_row_sees():
         local = _row_flow_config(replace(CFG, protocol="local"), row, 0)
         assert not paper.transport_anchors and not paper.anchor_features and not paper.pixel_aligned
         assert local.transport_anchors                               # decoded at its own target's anchors
-        assert local.anchor_features == (local.path in ("noise", "diffusion"))
+        assert local.anchor_features == (local.path in ("noise", "diffusion", "diffusion-v"))
+
+
+@pytest.mark.parametrize("protocol", ["local", "paper"])
+def test_the_smoke_suite_makes_the_vae_its_protocol_needs(protocol, tmp_path):
+    """``ablate --preset smoke`` trains its tiny VAE on the spot with the decoder the protocol asks
+    for, so both protocols run at smoke size (the no-train row decodes through it)."""
+    from dg3dlab.vae.train import build_vae_from_checkpoint
+
+    out = tmp_path / protocol
+    assert main(["ablate", "--preset", "smoke", "--protocol", protocol, "--rows", "coarse,no-train",
+                 "--out", str(out), "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    vae_file = out / "setup" / {"local": "vae-local.pt", "paper": "vae.pt"}[protocol]
+    assert manifest["vae"].endswith(vae_file.name)
+    vae, _ = build_vae_from_checkpoint(vae_file)
+    assert vae.config.decoder_attention == {"local": "local", "paper": "global"}[protocol]
+    assert manifest["protocol"] == protocol
 
 
 def test_pixel_aligned_reaches_every_row_under_local_and_is_refused_under_paper(capsys, tmp_path):

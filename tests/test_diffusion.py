@@ -14,7 +14,8 @@ from dg3dlab.core.checkpoint import load_checkpoint, save_checkpoint
 from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.refiner.config import (DIT_PRESETS, FLOW_TRAIN_PRESETS, FlowTrainConfig, RefineSettings,
                                     variant_config)
-from dg3dlab.refiner.diffusion import DDIMTrajectory, ddim, ddim_levels, diffusion_time
+from dg3dlab.refiner.diffusion import (COSINE_SCHEDULE, DDIMTrajectory, clean_and_noise, ddim,
+                                       ddim_levels, diffusion_time, v_target)
 from dg3dlab.refiner.flow import NoiseSchedule, euler, guided
 from dg3dlab.refiner.model import Refiner, build_refiner_from_checkpoint
 from dg3dlab.refiner.sampling import refine_latent, sample_latents
@@ -258,7 +259,8 @@ def test_anchor_features_reach_the_network_only_through_the_anchor_embedding(pat
 CFG = replace(FLOW_TRAIN_PRESETS["smoke"], steps=4, eval_every=2, checkpoint_every=2)
 
 
-@pytest.mark.parametrize("variant", ["diffusion", "diffusion-anchored", "cross-attn-anchored"])
+@pytest.mark.parametrize("variant", ["diffusion", "diffusion-anchored", "cross-attn-anchored",
+                                     "diffusion-v"])
 def test_new_variants_train_and_reload(variant, smoke_vae, smoke_pairs, tmp_path):
     vae = smoke_vae[0]
     cfg = variant_config(CFG, variant)
@@ -269,16 +271,17 @@ def test_new_variants_train_and_reload(variant, smoke_vae, smoke_pairs, tmp_path
         assert np.isfinite(result.history[-1][key])
     refiner, payload = build_refiner_from_checkpoint(result.checkpoint, vae)
     assert payload["variant"] == variant
-    assert refiner.path == ("noise" if variant == "cross-attn-anchored" else "diffusion")
+    assert refiner.path == {"cross-attn-anchored": "noise", "diffusion-v": "diffusion-v"}.get(
+        variant, "diffusion")
     assert refiner.anchor_features == variant.endswith("-anchored")
     assert refiner.transport_anchors and refiner.pixel_aligned and refiner.dit.coarse_in is not None
-    if refiner.path == "diffusion":   # an ε-prediction target is about unit scale: the loss is near 1
+    if refiner.path != "noise":   # an ε- or v-prediction target is about unit scale: the loss is near 1
         assert 0.2 < result.history[0]["train_loss"] < 5
     z0 = torch.zeros(1, vae.config.n_tokens, C + 3)
     anchors = torch.rand(1, vae.config.n_tokens, 3) - 0.5
     traj = sample_latents(refiner, z0, torch.zeros(1, 32, 32, 3, dtype=torch.uint8), 3, anchors=anchors)
     assert traj.states.shape[0] == 4 and torch.isfinite(traj.final).all()
-    assert isinstance(traj, DDIMTrajectory) == (refiner.path == "diffusion")
+    assert isinstance(traj, DDIMTrajectory) == (refiner.path != "noise")
     # the whole path from surface samples, as refine_mesh runs it
     surface = sample_surface(trimesh.creation.icosphere(3, radius=0.4), 2000, seed=0)
     traj, at = refine_latent(refiner, vae, surface.points, surface.normals,
@@ -301,3 +304,111 @@ def test_checkpoints_without_anchor_features_still_load(smoke_vae, smoke_pairs, 
     old = save_checkpoint(tmp_path / "old.pt", payload)
     refiner, _ = build_refiner_from_checkpoint(old, smoke_vae[0])
     assert refiner.path == "diffusion" and not refiner.anchor_features
+
+
+# ------------------------------------------------------------------ v-prediction, cosine schedule
+
+COS_AB = COSINE_SCHEDULE.alpha_bar
+
+
+def _exact_v(x0, alpha_bar):
+    """The v-network exact for x0 on a schedule ``alpha_bar``: from x = sqrt(ᾱ)·x0 + sqrt(1 − ᾱ)·ε,
+    v = sqrt(ᾱ)·ε − sqrt(1 − ᾱ)·x0 = (sqrt(ᾱ)·x − x0) / sqrt(1 − ᾱ) (−x0 at ᾱ = 0), k = 1000·t."""
+    def v(x, t):
+        k = (t.double() * 1000).round().long()
+        ab = torch.as_tensor(alpha_bar, dtype=x.dtype)[k].view(-1, 1, 1)
+        return (ab.sqrt() * x - x0) / (1 - ab).clamp_min(1e-300).sqrt()
+    return v
+
+
+def test_cosine_schedule_matches_its_closed_form_and_ends_at_zero_snr():
+    s = 0.008
+    f = lambda u: math.cos((u + s) / (1 + s) * math.pi / 2) ** 2
+    for k in (0, 1, 100, 500, 999):
+        assert COS_AB[k] == pytest.approx(f(k / 1000) / f(0), rel=1e-12)
+    assert COS_AB[0] == 1.0 and COS_AB[1000] == 0.0 and np.all(np.diff(COS_AB) < 0)
+    assert COSINE_SCHEDULE.signal_to_noise(1000) == 0.0 and COSINE_SCHEDULE.betas[-1] == 1.0
+    np.testing.assert_allclose(np.cumprod(1 - COSINE_SCHEDULE.betas), COS_AB[1:], rtol=1e-10)
+    np.testing.assert_allclose(np.cumprod(1 - NoiseSchedule().betas), ALPHA_BAR[1:], rtol=1e-10)
+    # the sampler's last evaluated level: σ/α 0.34 (ε, offset levels) vs 0.17 (v, trailing) at 10 steps
+    last_eps, last_v = ddim_levels(10)[-2], ddim_levels(10, spacing="trailing")[-2]
+    assert (last_eps, last_v) == (99, 100)
+    assert 1 / math.sqrt(NoiseSchedule().signal_to_noise(99)) == pytest.approx(0.335, abs=0.002)
+    assert 1 / math.sqrt(COSINE_SCHEDULE.signal_to_noise(100)) == pytest.approx(0.170, abs=0.002)
+    with pytest.raises(ValueError, match="kind"):
+        NoiseSchedule(kind="sigmoid")
+
+
+def test_trailing_levels_start_at_the_pure_noise_level():
+    np.testing.assert_array_equal(ddim_levels(10, spacing="trailing"),
+                                  [1000, 900, 800, 700, 600, 500, 400, 300, 200, 100, 0])
+    np.testing.assert_array_equal(ddim_levels(1, spacing="trailing"), [1000, 0])
+    with pytest.raises(ValueError, match="spacing"):
+        ddim_levels(10, spacing="leading")
+
+
+def test_v_target_and_the_readout_invert_each_other():
+    g = torch.Generator().manual_seed(0)
+    x0, eps = (torch.randn(3, 4, 5, generator=g, dtype=torch.float64) for _ in range(2))
+    for k in (1, 370, 999, 1000):
+        ab = float(COS_AB[k])
+        x = COSINE_SCHEDULE.noised(x0, k, eps)
+        v = v_target(x0, k, eps)
+        torch.testing.assert_close(v, math.sqrt(ab) * eps - math.sqrt(1 - ab) * x0)   # by hand
+        got_x0, got_eps = clean_and_noise(x, v, ab, "v")
+        torch.testing.assert_close(got_x0, x0)
+        torch.testing.assert_close(got_eps, eps)
+    torch.testing.assert_close(v_target(x0, 1000, eps), -x0)        # at zero SNR: predict the data
+    with pytest.raises(ValueError, match="prediction"):
+        clean_and_noise(x, v, 0.5, "x0")
+
+
+@pytest.mark.parametrize("schedule_name", ["cosine", "linear"])
+@pytest.mark.parametrize("steps", [1, 3, 10, 1000])
+def test_ddim_with_an_exact_v_network_recovers_x0_in_any_number_of_steps(steps, schedule_name):
+    schedule = COSINE_SCHEDULE if schedule_name == "cosine" else NoiseSchedule()
+    g = torch.Generator().manual_seed(steps)
+    x0, noise = (torch.randn(2, 5, 3, generator=g, dtype=torch.float64) for _ in range(2))
+    traj = ddim(_exact_v(x0, schedule.alpha_bar), noise, steps, schedule, prediction="v",
+                spacing="trailing")
+    torch.testing.assert_close(traj.final, x0, rtol=0, atol=1e-8)
+    assert int(traj.levels[0]) == 1000
+
+
+@pytest.mark.parametrize("steps", [1, 4, 10])
+def test_ddim_with_a_zero_v_network_shrinks_the_noise_by_the_cosines_of_its_steps(steps):
+    """v̂ = 0 reads x̂0 = sqrt(ᾱ_a)·x, ε̂ = sqrt(1 − ᾱ_a)·x; with ᾱ = cos²θ a step multiplies x by
+    cos(θ_a − θ_b): the untrained network returns a shrunken start (about the latents' mean, 0),
+    not ε's blown-up one."""
+    noise = torch.randn(1, 4, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    traj = ddim(lambda x, t: torch.zeros_like(x), noise, steps, COSINE_SCHEDULE, prediction="v",
+                spacing="trailing")
+    theta = np.arccos(np.sqrt(COS_AB[ddim_levels(steps, spacing="trailing")]))
+    factor = float(np.prod(np.cos(theta[:-1] - theta[1:])))
+    torch.testing.assert_close(traj.final, factor * noise)
+    assert factor < 0.5 if steps == 1 else factor < 1
+
+
+def test_v_loss_is_zero_for_an_oracle_and_draws_levels_one_to_n():
+    refiner = Refiner(SMOKE, image=False, path="diffusion-v", transport_anchors=True)
+    assert refiner.objective.output == "v" and refiner.objective.schedule.kind == "cosine"
+    g = torch.Generator().manual_seed(3)
+    z0, z1 = (torch.randn(64, 6, C + 3, generator=g, dtype=torch.float64) for _ in range(2))
+    batch = {"z0": z0, "z1": z1, "images": None, "anchors": torch.zeros(64, 6, 3)}
+    seen = {}
+
+    def oracle(x, t, prompt, coarse, guidance=1.0, anchors=None):
+        seen["levels"] = (t * 1000).round().long()
+        assert coarse is z0
+        return _exact_v(z1, COS_AB)(x, t)
+
+    refiner.predict = oracle
+    cfg = FlowTrainConfig(cond_dropout=0.0)
+    loss = flow_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    assert float(loss) < 1e-20
+    np.testing.assert_array_equal(seen["levels"].numpy(), np.random.default_rng(0).integers(1, 1001, 64))
+    refiner.predict = lambda x, t, *a, **k: torch.zeros_like(x)
+    loss = flow_loss(refiner, batch, cfg, np.random.default_rng(0), torch.Generator().manual_seed(0))
+    eps = torch.randn(z1.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    v = v_target(z1, seen["levels"], eps)
+    assert float(loss) == pytest.approx(float(v.pow(2).mean()), rel=1e-6)

@@ -44,16 +44,18 @@ def _batch(state_channels, seed=3):
 
 
 def test_the_registry_names_each_path_once():
-    assert list(OBJECTIVES) == ["data", "noise", "diffusion"]
+    assert list(OBJECTIVES) == ["data", "noise", "diffusion", "diffusion-v", "diffusion-v-linear"]
     for name, objective in OBJECTIVES.items():
         assert objective.name == name and get_objective(name) is objective
         refiner = Refiner(SMOKE, image=False, path=name)
         assert refiner.objective is objective and refiner.path == name
         # a noise start reads the coarse tokens by cross-attention, the data path does not
         assert (refiner.dit.coarse_in is not None) == objective.starts_from_noise
-    assert [o.starts_from_noise for o in OBJECTIVES.values()] == [False, True, True]
-    assert [o.output for o in OBJECTIVES.values()] == ["velocity", "velocity", "noise"]
-    assert OBJECTIVES["diffusion"].samplers == ("euler", "ddim")
+    assert [o.starts_from_noise for o in OBJECTIVES.values()] == [False, True, True, True, True]
+    assert [o.output for o in OBJECTIVES.values()] == ["velocity", "velocity", "noise", "v", "v"]
+    assert [OBJECTIVES[p].schedule.kind for p in ("diffusion", "diffusion-v", "diffusion-v-linear")] \
+        == ["linear", "cosine", "linear"]
+    assert OBJECTIVES["diffusion"].samplers == OBJECTIVES["diffusion-v"].samplers == ("euler", "ddim")
     with pytest.raises(ValueError, match="'data', 'noise', 'diffusion'"):
         get_objective("flow")
     with pytest.raises(ValueError, match="path must be one of"):

@@ -10,8 +10,9 @@ convergence curves. Rows:
 ``no-train``    the full method's network, untrained (zero-initialised output: the flow is the
                 identity, so this is VAE(coarse) reached through the sampler)
 ``full`` …      every variant of :data:`dg3dlab.refiner.config.VARIANTS` (``no-tm``, ``no-image``,
-                ``no-noise-aug``, ``cross-attn``, ``sort``, and the extra ``ot``); a variant added
-                to that dict is a row of one's own
+                ``no-noise-aug``, ``cross-attn``, ``sort``, the extra ``ot``, and the diffusion
+                rows ``diffusion`` (ε, linear schedule) and ``diffusion-v`` (v, cosine, zero
+                terminal SNR)); a variant added to that dict is a row of one's own
 ==============  ===================================================================================
 
 Layout of the output folder (a finished row × seed is reused, a half-trained one resumes)::
@@ -58,7 +59,7 @@ from dg3dlab.refiner.train import set_scales, train_flow
 from dg3dlab.vae.model import VecSetVAE
 
 ROWS = ("coarse", "no-tm", "no-image", "no-noise-aug", "cross-attn", "sort", "no-train", "full", "ot",
-        "diffusion")
+        "diffusion", "diffusion-v")
 TRAINED_ROWS = tuple(r for r in ROWS if r in VARIANTS)
 SEED_FREE_ROWS = ("coarse", "no-train")   # run once; every seed reuses the first seed's result
 

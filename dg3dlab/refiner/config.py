@@ -14,9 +14,12 @@ flow's training and method switches (:class:`FlowTrainConfig`), the inference se
                     pixel-aligned features
 ``fixed-anchors``   the paper's state: tokens only, decoded at the coarse query points
 ``anchor-transport``  the reverse, for a base without it (the ablation's): the anchors move too
-``diffusion``       noise-conditioned diffusion: ε-prediction DDPM (noise → fine, the coarse tokens
-                    by cross-attention as ``cross-attn``) sampled with DDIM
+``diffusion``       noise-conditioned diffusion: ε-prediction DDPM on the linear schedule (noise →
+                    fine, the coarse tokens by cross-attention as ``cross-attn``) sampled with DDIM
                     (:mod:`dg3dlab.refiner.diffusion`)
+``diffusion-v``     the same with v-prediction on the cosine schedule (zero terminal SNR) and
+                    trailing DDIM levels: a parameterisation made for a 10-call sampler
+``diffusion-v-linear``  v-prediction on the linear schedule (separates the two changes)
 ``cross-attn-anchored``  ``cross-attn`` + each token's anchor embedding in its input
 ``diffusion-anchored``   ``diffusion`` + each token's anchor embedding in its input
 ==================  ================================================================================
@@ -76,8 +79,9 @@ class FlowTrainConfig:
     strategy:      token matching used to build (z0, z1) (see :mod:`dg3dlab.refiner.matching`)
     path:          the objective (a key of :data:`dg3dlab.refiner.objectives.OBJECTIVES`): "data"
                    (coarse → fine, DetailGen3D), "noise" (noise → fine, coarse by cross-attention)
-                   or "diffusion" (ε-prediction DDPM, noise → fine, coarse by cross-attention,
-                   DDIM sampling)
+                   or a diffusion path (noise → fine, coarse by cross-attention, DDIM sampling):
+                   "diffusion" (ε-prediction, linear schedule), "diffusion-v" (v-prediction,
+                   cosine schedule), "diffusion-v-linear"
     image:         condition on the front-view prompt image
     noise_aug_max: training noise-augmentation levels k ~ U{0..noise_aug_max} (0 disables it;
                    the noise-start paths have no z0 to augment)
@@ -148,6 +152,8 @@ VARIANTS: dict[str, dict] = {
     "anchor-transport": {"transport_anchors": True},
     # Flow vs noise-conditioned diffusion, at the same DiT, conditioning and network evaluations.
     "diffusion": {"path": "diffusion"},
+    "diffusion-v": {"path": "diffusion-v"},
+    "diffusion-v-linear": {"path": "diffusion-v-linear"},
     # The noise-start rows, told which anchor each token will be decoded at.
     "cross-attn-anchored": {"path": "noise", "anchor_features": True},
     "diffusion-anchored": {"path": "diffusion", "anchor_features": True},

@@ -38,21 +38,47 @@ Velocity = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 @dataclass(frozen=True)
 class NoiseSchedule:
-    """DDPM linear β schedule; ``alpha_bar[k]`` for integer levels k = 0 … n_levels (ᾱ_0 = 1)."""
+    """A DDPM noise schedule; ``alpha_bar[k]`` for integer levels k = 0 … n_levels (ᾱ_0 = 1).
+
+    ``kind`` "linear": β_k evenly spaced from ``beta_start`` to ``beta_end`` (DDPM's; the noise
+    augmentation's and the ``diffusion`` row's), ᾱ_T ≈ 4·10⁻⁵ for the defaults. ``kind`` "cosine":
+    ᾱ_k = f(k / T) / f(0), f(u) = cos²((u + s) / (1 + s) · π/2), s = ``cosine_offset`` (Nichol &
+    Dhariwal 2021), with ᾱ_T = 0 exactly — zero terminal SNR (Lin et al. 2024), so the highest
+    level is pure noise, as sampling starts; the β fields are unused."""
 
     n_levels: int = 1000
     beta_start: float = 1e-4
     beta_end: float = 0.02
+    kind: str = "linear"
+    cosine_offset: float = 0.008
 
-    @property
-    def betas(self) -> np.ndarray:
-        """(n_levels,) float64: β_1 … β_T."""
-        return np.linspace(self.beta_start, self.beta_end, self.n_levels, dtype=np.float64)
+    def __post_init__(self):
+        if self.kind not in ("linear", "cosine"):
+            raise ValueError(f"schedule kind must be 'linear' or 'cosine', got {self.kind!r}")
 
     @property
     def alpha_bar(self) -> np.ndarray:
         """(n_levels + 1,) float64: ᾱ_0 = 1, ᾱ_k = Π_{i ≤ k} (1 − β_i)."""
-        return np.concatenate([[1.0], np.cumprod(1.0 - self.betas)])
+        if self.kind == "cosine":
+            u = np.arange(self.n_levels + 1, dtype=np.float64) / self.n_levels
+            f = np.cos((u + self.cosine_offset) / (1 + self.cosine_offset) * np.pi / 2) ** 2
+            ab = f / f[0]
+            ab[-1] = 0.0                     # cos(π/2) is 6e-17 in floating point: make it exact
+            return ab
+        betas = np.linspace(self.beta_start, self.beta_end, self.n_levels, dtype=np.float64)
+        return np.concatenate([[1.0], np.cumprod(1.0 - betas)])
+
+    @property
+    def betas(self) -> np.ndarray:
+        """(n_levels,) float64: β_1 … β_T = 1 − ᾱ_k / ᾱ_{k−1} (β_T = 1 at zero terminal SNR)."""
+        ab = self.alpha_bar
+        return 1.0 - ab[1:] / ab[:-1]
+
+    def signal_to_noise(self, level) -> np.ndarray:
+        """SNR ᾱ_k / (1 − ᾱ_k) at integer level(s) k (inf at k = 0, 0 at zero terminal SNR)."""
+        ab = self.alpha_bar[np.asarray(level)]
+        with np.errstate(divide="ignore"):
+            return ab / (1.0 - ab)
 
     def augment(self, z0: torch.Tensor, level: torch.Tensor | int,
                 generator: torch.Generator | None = None) -> torch.Tensor:

@@ -177,8 +177,8 @@ class Refiner(nn.Module):
                 anchors: torch.Tensor | None = None) -> torch.Tensor:
         """The network's output on flow states (B, M, C[+3]) (:meth:`to_state`), t (B,) →
         (B, M, C[+3]), meaning what ``objective.output`` says: the velocity v(z, t) ("velocity"),
-        or the noise ε̂(x_k, k) ("noise", t = k / n_levels). ``guidance`` ≠ 1 applies
-        classifier-free guidance (to v or ε̂). ``prompt``: from :meth:`encode_images` (a bare
+        the noise ε̂(x_k, k) ("noise", t = k / n_levels) or the diffusion v̂ ("v"). ``guidance`` ≠ 1
+        applies classifier-free guidance (to that output). ``prompt``: from :meth:`encode_images` (a bare
         (B, P, D) tensor is read as patch tokens); ``coarse``: the coarse states (B, M, C[+3]),
         read by the objectives that start from noise only; ``anchors``: the tokens' coarse anchor
         points (B, M, 3), read with ``anchor_features`` only."""
@@ -203,7 +203,7 @@ class Refiner(nn.Module):
                  coarse: torch.Tensor | None, guidance: float = 1.0,
                  anchors: torch.Tensor | None = None) -> torch.Tensor:
         """:meth:`predict` under the flows' name for it (B, M, C[+3]); on an objective whose
-        ``output`` is "noise" (``"diffusion"``) it is the predicted noise ε̂, not a velocity."""
+        ``output`` is "noise" or "v" (the diffusion paths) it is ε̂ or v̂, not a flow velocity."""
         return self.predict(z, t, prompt, coarse, guidance, anchors)
 
     def _anchor_features(self, anchors: torch.Tensor | None, z: torch.Tensor

@@ -14,7 +14,10 @@ What the DiT sees, per token i, besides the time input:
 * ``"diffusion"`` — **noise-conditioned diffusion** (:class:`NoiseDiffusion`, the ``diffusion``
   row, :mod:`dg3dlab.refiner.diffusion`): x_k, the fine latent noised to DDPM level k, with time
   input k / n_levels, and the coarse states by cross-attention as ``"noise"``; the network
-  predicts ε (``output`` "noise") and is sampled with DDIM from pure noise.
+  predicts ε (``output`` "noise") on the linear schedule and is sampled with DDIM from pure noise.
+* ``"diffusion-v"`` — the same, with v-prediction (``output`` "v") on the cosine schedule with
+  zero terminal SNR and trailing DDIM levels (the ``diffusion-v`` row); ``"diffusion-v-linear"``
+  keeps the linear schedule.
 
 With anchor transport the three offset channels of the state follow the same path as the token
 channels (noised and denoised like them on the noise-start objectives). Every objective also
@@ -33,7 +36,8 @@ from torch import nn
 
 from dg3dlab.core.distributed import global_size, keep_local, randn_local
 from dg3dlab.refiner.config import FlowTrainConfig
-from dg3dlab.refiner.diffusion import SCHEDULE, ddim, diffusion_time, noise_prediction_loss
+from dg3dlab.refiner.diffusion import (COSINE_SCHEDULE, PREDICTIONS, SCHEDULE, SPACINGS, ddim,
+                                       diffusion_time, noise_prediction_loss, v_target)
 from dg3dlab.refiner.flow import (SAMPLERS, NoiseSchedule, Trajectory, Velocity,
                                   flow_matching_loss, interpolate)
 
@@ -46,7 +50,7 @@ its objective, so this module cannot import it); the objectives call its ``encod
 class Objective:
     """What a path means: ``name`` (its key in :data:`OBJECTIVES`), ``starts_from_noise`` (sampling
     starts from N(0, I) and the network reads the coarse tokens by cross-attention), ``output``
-    ("velocity" or "noise": what the network's output is), ``samplers`` (the sampler names
+    ("velocity", "noise" or "v": what the network's output is), ``samplers`` (the sampler names
     :meth:`sample` accepts; ``sampler_note`` says what they run) and the DDPM ``schedule`` of its
     noise (augmentation or diffusion)."""
 
@@ -161,14 +165,22 @@ class NoiseFlow(_RectifiedFlow):
 
 
 class NoiseDiffusion(Objective):
-    """``"diffusion"``: ε-prediction DDPM sampled with DDIM (:mod:`dg3dlab.refiner.diffusion`),
-    coarse tokens by cross-attention as ``"noise"``."""
+    """Noise-conditioned diffusion sampled with DDIM (:mod:`dg3dlab.refiner.diffusion`), coarse
+    tokens by cross-attention as ``"noise"``. ``prediction`` "noise" (the network predicts ε,
+    ``output`` "noise") or "v" (v = sqrt(ᾱ)·ε − sqrt(1 − ᾱ)·z1, ``output`` "v"), on ``schedule``,
+    sampled at the DDIM levels of ``spacing``; training levels are those the sampler can meet:
+    k ~ U{0..T−1} for "offset" spacing, U{1..T} for "trailing"."""
 
-    name = "diffusion"
     starts_from_noise = True
-    output = "noise"
     samplers = ("euler", "ddim")
     sampler_note = "DDIM (one network call per step; both names mean it)"
+
+    def __init__(self, name: str = "diffusion", prediction: str = "noise",
+                 schedule: NoiseSchedule = SCHEDULE, spacing: str = "offset"):
+        if prediction not in PREDICTIONS or spacing not in SPACINGS:
+            raise ValueError(f"prediction must be in {PREDICTIONS} and spacing in {SPACINGS}, "
+                             f"got {prediction!r} and {spacing!r}")
+        self.name, self.output, self.schedule, self.spacing = name, prediction, schedule, spacing
 
     def source(self, model: RefinerLike, z0: torch.Tensor, noise_level: int | torch.Tensor = 0,
                generator: torch.Generator | None = None) -> torch.Tensor:
@@ -177,29 +189,39 @@ class NoiseDiffusion(Objective):
 
     def loss(self, model: RefinerLike, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
              rng: np.random.Generator, gen: torch.Generator) -> torch.Tensor:
-        """‖ε_θ(x_k, k / T, prompt, coarse z0) − ε‖²: integer k ~ U{0..T−1} and condition dropout
-        from ``rng``, ε from ``gen``, x_k = sqrt(ᾱ_k)·z1 + sqrt(1 − ᾱ_k)·ε (T = n_levels;
-        ``noise_aug_max`` is not used)."""
+        """‖out_θ(x_k, k / T, prompt, coarse z0) − target‖², target ε or v: integer level k and
+        condition dropout from ``rng``, ε from ``gen``, x_k = sqrt(ᾱ_k)·z1 + sqrt(1 − ᾱ_k)·ε
+        (T = n_levels; ``noise_aug_max`` is not used)."""
         z0, z1 = batch["z0"], batch["z1"]                                         # (B, M, C)
         b = global_size(z0.shape[0])
-        level = torch.from_numpy(keep_local(rng.integers(0, self.schedule.n_levels, b))
+        low = 0 if self.spacing == "offset" else 1
+        level = torch.from_numpy(keep_local(rng.integers(low, self.schedule.n_levels + low, b))
                                  ).to(z0.device)                                 # (B,)
         eps = pure_noise(z1, gen)                                                # (B, M, C)
         x_k = self.schedule.noised(z1, level, eps)                               # (B, M, C)
         t = diffusion_time(level, self.schedule, z1.dtype)                       # (B,)
         prompt = training_prompt(model, batch, cfg, rng, b)
-        eps_pred = model.predict(x_k, t, prompt, z0, anchors=batch.get("anchors"))  # (B, M, C)
-        return noise_prediction_loss(eps_pred, eps)
+        out = model.predict(x_k, t, prompt, z0, anchors=batch.get("anchors"))    # (B, M, C)
+        target = eps if self.output == "noise" else v_target(z1, level, eps, self.schedule)
+        return noise_prediction_loss(out, target)
 
     def sample(self, network: Velocity, start: torch.Tensor, steps: int, sampler: str = "euler",
                progress: bool = False) -> Trajectory:
         """DDIM (η = 0) from the noise ``start`` over ``steps`` levels, one network call per step
         (:func:`dg3dlab.refiner.diffusion.ddim`); ``sampler`` "euler" or "ddim" (both mean DDIM)."""
         self.check_sampler(sampler)
-        return ddim(network, start, steps, self.schedule, progress=progress)
+        return ddim(network, start, steps, self.schedule, progress=progress,
+                    prediction=self.output, spacing=self.spacing)
+
+    def __repr__(self) -> str:
+        return (f"NoiseDiffusion({self.name!r}, prediction={self.output!r}, "
+                f"schedule={self.schedule.kind!r}, spacing={self.spacing!r})")
 
 
-OBJECTIVES: dict[str, Objective] = {o.name: o for o in (DataFlow(), NoiseFlow(), NoiseDiffusion())}
+OBJECTIVES: dict[str, Objective] = {o.name: o for o in (
+    DataFlow(), NoiseFlow(), NoiseDiffusion(),
+    NoiseDiffusion("diffusion-v", "v", COSINE_SCHEDULE, "trailing"),
+    NoiseDiffusion("diffusion-v-linear", "v", SCHEDULE, "trailing"))}
 """The registry: ``FlowTrainConfig.path`` → its objective."""
 
 

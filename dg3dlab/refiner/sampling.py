@@ -30,7 +30,7 @@ def sample_latents(model: Refiner, z0: torch.Tensor, images: torch.Tensor | None
     states of ``model.objective``'s sampler (:class:`dg3dlab.refiner.flow.Trajectory`) from its
     source (:meth:`Refiner.source`, drawn from ``seed``); :meth:`Refiner.from_state` gives what to
     decode. ``sampler`` must be one of ``model.objective.samplers`` (ValueError otherwise): "euler"
-    or "heun" for a flow; for ``diffusion`` "euler" (the default) or "ddim", both DDIM over
+    or "heun" for a flow; for a diffusion path "euler" (the default) or "ddim", both DDIM over
     ``steps`` levels from pure noise (as many network calls as Euler's), whose trajectory is a
     :class:`~dg3dlab.refiner.diffusion.DDIMTrajectory`."""
     gen = torch.Generator(device=z0.device).manual_seed(seed)

@@ -1,6 +1,6 @@
 """Training the refiner on latent pairs (:func:`train_flow`): its objective's loss on (z0, z1)
 pairs (:func:`flow_loss`: the rectified-flow loss with noise augmentation and condition dropout,
-or the ``diffusion`` objective's ε-prediction loss; :mod:`dg3dlab.refiner.objectives`), the
+or a diffusion objective's ε- or v-prediction loss; :mod:`dg3dlab.refiner.objectives`), the
 unit-scale latent and anchor scales (:func:`set_scales`), the latent-space held-out numbers of each
 periodic evaluation (:func:`latent_eval`), on the shared loop of :mod:`dg3dlab.core.training`.
 """
@@ -40,7 +40,7 @@ def _batch(lp: LatentPairs, idx: np.ndarray, model: Refiner, device) -> dict[str
 def flow_loss(model: Refiner, batch: dict[str, torch.Tensor], cfg: FlowTrainConfig,
               rng: np.random.Generator, gen: torch.Generator) -> torch.Tensor:
     """One training loss of ``model``'s objective (:meth:`Objective.loss`): the rectified-flow
-    loss of the flows, the ε-prediction loss of ``diffusion``; every draw from ``rng``/``gen``."""
+    loss of the flows, the ε- or v-prediction loss of a diffusion path; every draw from ``rng``/``gen``."""
     return model.objective.loss(model, batch, cfg, rng, gen)
 
 

@@ -110,8 +110,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = ablation_config(args)   # a bad combination of options fails before any set-up work
     t0 = time.perf_counter()
     if args.preset == "smoke" and args.vae is None:
-        # The smoke suite is self-contained: tiny pairs and a tiny VAE made on the spot.
-        root, vae_ckpt = smoke_setup(out / "setup", progress=not args.quiet)
+        # The smoke suite is self-contained: tiny pairs and a tiny VAE made on the spot, with
+        # the decoder its protocol needs.
+        root, vae_ckpt = smoke_setup(out / "setup", progress=not args.quiet,
+                                     decoder=PROTOCOLS.get(cfg.protocol))
         vae, _ = build_vae_from_checkpoint(vae_ckpt, device=args.device)
     else:
         # the committed tables' VAEs: the global decoder under `paper`, else the families-only VAE
