@@ -29,7 +29,7 @@ from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.refiner.flow import Trajectory
 from dg3dlab.refiner.model import Refiner
-from dg3dlab.refiner.ood import SCORE_NAME, OODCheck, check_score, surface_error
+from dg3dlab.refiner.ood import SCORE_NAME, OODCheck, check_score, input_score
 from dg3dlab.refiner.ood import resolve_calibration as resolve_calibration   # re-exported
 from dg3dlab.refiner.sampling import encode_samples, prompt_image, refine_latent
 from dg3dlab.vae.autoencoding import decode_mesh
@@ -91,8 +91,7 @@ def refine_mesh(refiner: Refiner, vae: VecSetVAE, mesh: trimesh.Trimesh,
     enc = encode_samples(vae, surface.points, surface.normals, settings)
     cal, note = resolve_calibration(vae, calibration)
     name = cal.score if cal is not None else SCORE_NAME
-    score = surface_error(vae, enc.z, enc.query_points, surface.points, seed=settings.seed,
-                          name=name)
+    score = input_score(vae, enc.z, enc.query_points, unit, surface.points, settings, name)
     ood = check_score(score, cal, note)
     seconds["prepare"] = time.perf_counter() - t0   # normalise, sample, prompt, encode, OOD score
     t0 = time.perf_counter()

@@ -45,7 +45,7 @@ def test_the_shipped_calibration_belongs_to_the_shipped_vae_and_its_measurement(
     assert cal.n_shapes == len(train) >= 400
     assert cal.threshold == pytest.approx(np.percentile(train, cal.percentile))
     # the chosen score, or the library's stand-in when refine cannot compute the chosen one
-    assert cal.score == (measured["chosen"] if measured["chosen"] in ood.SCORES else ood.SCORE_NAME)
+    assert cal.score == (measured["chosen"] if measured["chosen"] in ood.SCORE_NAMES else ood.SCORE_NAME)
 
 
 def test_no_shipped_sample_is_out_of_distribution(shipped_vae):
@@ -229,7 +229,7 @@ def test_calibrate_ood_runs_installs_and_resumes_on_small_models(smoke_vae, smok
     assert result["command"].startswith("dg3dlab calibrate-ood --quick")
     cal, source = ood.load_calibration(install, smoke_vae[0])
     assert cal is not None and source == str(install) and cal.n_shapes == 4
-    name = result["chosen"] if result["chosen"] in ood.SCORES else ood.SCORE_NAME
+    name = result["chosen"] if result["chosen"] in ood.SCORE_NAMES else ood.SCORE_NAME
     assert cal.score == name and cal.threshold == pytest.approx(
         np.percentile([r[name] for r in result["train"].values()], PERCENTILE))
     assert capsys.readouterr().out.count(f"wrote {install}") == 1

@@ -61,3 +61,29 @@ def test_resolve_calibration_reads_every_form(shipped, tmp_path):
     ood.save_calibration(other, ood.calibration_path(ckpt))
     assert ood.resolve_calibration(vae, "auto", ckpt)[0] == other
     assert ood.resolve_calibration(vae, ckpt)[0] == other
+
+
+def test_a_calibration_naming_vae_chamfer_makes_refine_march_the_vae_reconstruction(shipped):
+    """``vae_chamfer``: Chamfer-L1 of the marched VAE(input) against the unit-box input, computed
+    from the encoding the flow starts from; refine_mesh reports it against the calibration's
+    threshold."""
+    from dg3dlab.metrics import compare_meshes
+    from dg3dlab.vae.autoencoding import decode_mesh, encode_surface
+
+    refiner, vae = shipped
+    mesh = trimesh.creation.cylinder(radius=0.3, height=0.5)
+    unit, _ = normalize_mesh(mesh)
+    surface = sample_surface(unit, SETTINGS.n_points, seed=SETTINGS.seed)
+    enc = encode_surface(vae, surface.points, surface.normals, seed=SETTINGS.seed)
+    recon = decode_mesh(vae, enc.z, SETTINGS.resolution, enc.query_points, SETTINGS.narrow_band)
+    by_hand = compare_meshes(recon, unit, n_points=ood.CHAMFER_POINTS, seed=0).chamfer_l1
+    assert ood.score_mesh(vae, mesh, SETTINGS, "vae_chamfer") == pytest.approx(by_hand, rel=1e-9)
+    assert 0 < by_hand < 0.1
+    cal = ood.calibration_of([by_hand / 2, by_hand / 2], vae, percentile=50, name="vae_chamfer")
+    result = pipeline.refine_mesh(refiner, vae, mesh, settings=SETTINGS, calibration=cal)
+    assert result.ood.name == "vae_chamfer" and result.ood.score == pytest.approx(by_hand, rel=1e-9)
+    assert result.ood.out_of_distribution
+    with pytest.raises(ValueError, match="input mesh"):
+        ood.score_points(vae, surface.points, surface.normals, SETTINGS, "vae_chamfer")
+    with pytest.raises(ValueError, match="unknown score"):
+        ood.input_score(vae, enc.z, enc.query_points, unit, surface.points, SETTINGS, "banana")

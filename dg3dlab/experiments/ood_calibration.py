@@ -50,12 +50,13 @@ from dg3dlab.experiments.out_of_family import out_of_family_builders
 from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.geometry.io import load_mesh, normalize_mesh
 from dg3dlab.geometry.sampling import sample_surface
-from dg3dlab.metrics import DEFAULT_METRIC_POINTS, Reference, compare_meshes, metric_row
+from dg3dlab.metrics import DEFAULT_METRIC_POINTS, Reference, metric_row
 from dg3dlab.refiner.config import RefineSettings
 from dg3dlab.refiner.model import Refiner
-from dg3dlab.refiner.ood import SCORE_NAME, SCORES, OODCalibration, auroc, calibration_of, surface_distances
+from dg3dlab.refiner.ood import (SCORE_NAME, SCORE_NAMES, OODCalibration, auroc, calibration_of,
+                                 reconstruction_chamfer, surface_distances)
 from dg3dlab.refiner.sampling import prompt_image
-from dg3dlab.vae.autoencoding import decode_mesh, encode_surface
+from dg3dlab.vae.autoencoding import encode_surface
 from dg3dlab.vae.model import VecSetVAE
 
 HURT_RATIO = 1.2          # refined CD-L1 above this × the input's: the refinement hurts
@@ -124,13 +125,8 @@ class Scorer:
         return out
 
     def _chamfer(self, enc, unit: trimesh.Trimesh) -> float:
-        """Chamfer-L1 of the marched VAE(input) against the input (0.5 for an empty decode)."""
-        s = self.settings
-        try:
-            recon = decode_mesh(self.vae, enc.z, s.resolution, enc.query_points, s.narrow_band)
-        except EmptySurfaceError:
-            return 0.5
-        return float(compare_meshes(recon, unit, n_points=20_000, seed=0).chamfer_l1)
+        """``vae_chamfer``: the marched VAE(input) against the input, as ``dg3dlab refine`` computes it."""
+        return reconstruction_chamfer(self.vae, enc.z, enc.query_points, unit, self.settings)
 
 
 def refine_row(refine: Refine, coarse: trimesh.Trimesh, fine: trimesh.Trimesh, seed: int,
@@ -343,9 +339,10 @@ def calibration_from_result(result: dict, vae: VecSetVAE, data: str = ""
     score is one the library does not compute and :data:`~dg3dlab.refiner.ood.SCORE_NAME` stands
     in, else None)."""
     win = result["chosen"]
-    name = win if win in SCORES else SCORE_NAME
-    note = None if win in SCORES else (f"{win} won, but the library computes only "
-                                       f"{', '.join(SCORES)}; the calibration uses {name}")
-    cal = calibration_of([r[name] for r in result["train"].values()], vae, PERCENTILE, data,
+    name = win if win in SCORE_NAMES else SCORE_NAME
+    note = None if win in SCORE_NAMES else (f"{win} won, but the library computes only "
+                                            f"{', '.join(SCORE_NAMES)}; the calibration uses {name}")
+    # every training pair has the surface scores; vae_chamfer only every CHAMFER_EVERY-th
+    cal = calibration_of([r[name] for r in result["train"].values() if name in r], vae, PERCENTILE, data,
                          result["command"], name)
     return cal, note

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dg3dlab.core.atomic import atomic_write_text
-from dg3dlab.refiner.ood import SCORE_NAME, SCORES
+from dg3dlab.refiner.ood import SCORE_NAME, SCORE_NAMES
 
 RERUN = "dg3dlab calibrate-ood --out results/ood"   # the command that remakes the page
 
@@ -16,7 +16,7 @@ RERUN = "dg3dlab calibrate-ood --out results/ood"   # the command that remakes t
 def shipped_score(result: dict) -> str:
     """The score the installed calibration uses: the chosen one when ``dg3dlab refine`` computes
     it, else :data:`~dg3dlab.refiner.ood.SCORE_NAME` (as ``calibration_from_result`` does)."""
-    return result["chosen"] if result["chosen"] in SCORES else SCORE_NAME
+    return result["chosen"] if result["chosen"] in SCORE_NAMES else SCORE_NAME
 
 
 def installed_path(result: dict) -> str | None:
@@ -88,8 +88,8 @@ def _reading(result: dict) -> list[str]:
     ships = (f"The threshold {st[name]['threshold']:.4f} ships in `{where}`." if where else
              f"Its threshold is {st[name]['threshold']:.4f}.")
     if name != win:
-        ships = (f"`dg3dlab refine` computes only {', '.join(f'`{c}`' for c in SCORES)} (no marching "
-                 f"cubes before the flow), so the calibration it reads uses `{name}`: "
+        ships = (f"`dg3dlab refine` computes only {', '.join(f'`{c}`' for c in SCORE_NAMES)}, "
+                 f"so the calibration it reads uses `{name}`: "
                  + ships[0].lower() + ships[1:] + " The detection figures and the table below are "
                  f"`{name}`'s: what a user sees.")
     return [

@@ -1,15 +1,22 @@
 """Does an input look like the shapes the models were trained on? The out-of-distribution score of
 ``dg3dlab refine``.
 
-**The score** (``vae_surface_error_p90``, the shipped calibration's): encode the input's unit-box
-surface samples exactly as the refiner's starting point is encoded (the coarse latent z0 and its
-anchors), query the decoded SDF at 4 096 surface samples of the input, and take the 90th
-percentile of |SDF| (unit-box units; ``vae_surface_error`` is their mean). The VAE describes a
-shape like its training families with a field that is near zero on the shape's surface; on a shape
-unlike them the field misses the surface, and every state of the flow is decoded by that same VAE.
-The query needs no marching cubes: a fraction of a second on a CPU.
+**The scores** (:data:`SCORE_NAMES`; a calibration names the one it thresholds). Each encodes the
+input's unit-box surface samples exactly as the refiner's starting point is encoded (the coarse
+latent z0 and its anchors) and asks how well the VAE describes the input:
 
-**The calibration** holds the score of every training pair's coarse shape, computed along the
+* ``vae_surface_error_p90`` / ``vae_surface_error`` — query the decoded SDF at 4 096 surface
+  samples of the input and take the 90th percentile / the mean of |SDF| (unit-box units). No
+  marching cubes: a fraction of a second on a CPU.
+* ``vae_chamfer`` — march the VAE's reconstruction of the input (the refine settings' resolution
+  and narrow band) and take its Chamfer-L1 to the input (:func:`reconstruction_chamfer`): one
+  more decode, about a second at 64³.
+
+The VAE describes a shape like its training shapes with a field that is near zero on the shape's
+surface; on a shape unlike them the field misses the surface, and every state of the flow is
+decoded by that same VAE.
+
+**The calibration** holds the score of the training pairs' coarse shapes, computed along the
 user's path (normalise, sample, encode, score: :func:`score_mesh`), and a threshold at a fixed
 percentile of them (the 99th). It is a small JSON file beside the refiner checkpoint
 (``<refiner>.ood.json``: :func:`calibration_path`), keyed by the VAE's weights digest, since the
@@ -34,10 +41,12 @@ from dg3dlab.core.atomic import atomic_write_text
 from dg3dlab.core.checkpoint import weights_digest
 from dg3dlab.data.pairs import PairDataset
 from dg3dlab.data.samples import default_refiner_checkpoint, families_refiner_checkpoint
+from dg3dlab.geometry.grid import EmptySurfaceError
 from dg3dlab.geometry.io import normalize_mesh
 from dg3dlab.geometry.sampling import sample_surface
+from dg3dlab.metrics import compare_meshes
 from dg3dlab.refiner.config import RefineSettings
-from dg3dlab.vae.autoencoding import encode_surface
+from dg3dlab.vae.autoencoding import decode_mesh, encode_surface
 from dg3dlab.vae.model import VecSetVAE
 
 SCORE_NAME = "vae_surface_error_p90"   # the score used without a calibration naming one
@@ -76,7 +85,7 @@ class OODCalibration:
             cal = cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
             if not np.isfinite(float(cal.threshold)):
                 raise ValueError("the threshold is not a finite number")
-            if cal.score not in SCORES:
+            if cal.score not in SCORE_NAMES:
                 raise ValueError(f"unknown score {cal.score!r}")
         except (TypeError, ValueError, KeyError) as exc:
             raise ValueError(f"not an OOD calibration ({exc})") from None
@@ -144,8 +153,15 @@ def _p90(d: np.ndarray) -> float:
     return float(np.quantile(d, 0.9))
 
 
-# The scores a calibration may name: statistics of surface_distances.
+# The surface scores: statistics of surface_distances (no marching cubes).
 SCORES = {"vae_surface_error": _mean, "vae_surface_error_p90": _p90}
+#: The scores that march the VAE's reconstruction of the input first (one decode, about a second
+#: at 64³ on a CPU): ``vae_chamfer``, its Chamfer-L1 to the input.
+DECODED_SCORES = ("vae_chamfer",)
+#: Every score a calibration may name, and ``dg3dlab refine`` computes.
+SCORE_NAMES = (*SCORES, *DECODED_SCORES)
+CHAMFER_POINTS = 20_000        # samples per surface of the vae_chamfer score
+EMPTY_DECODE_CHAMFER = 0.5     # vae_chamfer of a reconstruction with no surface (half the unit box)
 
 
 def surface_error(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
@@ -156,12 +172,45 @@ def surface_error(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
     return SCORES[name](surface_distances(vae, z, anchors, points, n_points, seed))
 
 
+@torch.no_grad()
+def reconstruction_chamfer(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
+                           unit: trimesh.Trimesh, settings: RefineSettings = RefineSettings()) -> float:
+    """``vae_chamfer``: Chamfer-L1 (unit-box units) of the VAE's reconstruction of the input — z
+    (1, M, C) at its anchors (1, M, 3), marched at ``settings.resolution``³ within
+    ``settings.narrow_band`` — against the input's unit-box mesh ``unit`` (:data:`CHAMFER_POINTS`
+    samples each, seed 0); :data:`EMPTY_DECODE_CHAMFER` when the reconstruction has no surface."""
+    try:
+        recon = decode_mesh(vae, z, settings.resolution, anchors, settings.narrow_band)
+    except EmptySurfaceError:
+        return EMPTY_DECODE_CHAMFER
+    return float(compare_meshes(recon, unit, n_points=CHAMFER_POINTS, seed=0).chamfer_l1)
+
+
+def input_score(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
+                unit: trimesh.Trimesh | None, points: np.ndarray,
+                settings: RefineSettings = RefineSettings(), name: str = SCORE_NAME) -> float:
+    """The score ``name`` (one of :data:`SCORE_NAMES`) of an input's encoding z (1, M, C) with its
+    anchors (1, M, 3): a surface score reads the decoded field at the unit-box surface samples
+    ``points`` (N, 3); ``vae_chamfer`` marches the reconstruction and compares it with the
+    unit-box mesh ``unit``. ValueError for an unknown name, or ``vae_chamfer`` without a mesh."""
+    if name in SCORES:
+        return surface_error(vae, z, anchors, points, seed=settings.seed, name=name)
+    if name in DECODED_SCORES:
+        if unit is None:
+            raise ValueError(f"the {name} score compares a reconstruction with the input mesh: "
+                             "give the mesh, not only its samples")
+        return reconstruction_chamfer(vae, z, anchors, unit, settings)
+    raise ValueError(f"unknown score {name!r}; choose from {', '.join(SCORE_NAMES)}")
+
+
 def score_points(vae: VecSetVAE, points: np.ndarray, normals: np.ndarray,
-                 settings: RefineSettings = RefineSettings(), name: str = SCORE_NAME) -> float:
-    """The score ``name`` of unit-box surface samples (N, 3) + normals, encoded as
+                 settings: RefineSettings = RefineSettings(), name: str = SCORE_NAME,
+                 unit: trimesh.Trimesh | None = None) -> float:
+    """The score ``name`` of unit-box surface samples (N, 3) + normals (and, for ``vae_chamfer``,
+    the unit-box mesh ``unit`` they come from), encoded as
     :func:`dg3dlab.refiner.sampling.refine_latent` encodes them (``settings.seed``)."""
     enc = encode_surface(vae, points, normals, seed=settings.seed)
-    return surface_error(vae, enc.z, enc.query_points, points, seed=settings.seed, name=name)
+    return input_score(vae, enc.z, enc.query_points, unit, points, settings, name)
 
 
 def score_mesh(vae: VecSetVAE, mesh: trimesh.Trimesh,
@@ -170,7 +219,7 @@ def score_mesh(vae: VecSetVAE, mesh: trimesh.Trimesh,
     :func:`dg3dlab.pipeline.refine_mesh`: normalise, sample ``settings.n_points``, encode, score."""
     unit, _ = normalize_mesh(mesh)
     surface = sample_surface(unit, settings.n_points, seed=settings.seed)
-    return score_points(vae, surface.points, surface.normals, settings, name)
+    return score_points(vae, surface.points, surface.normals, settings, name, unit)
 
 
 def calibrate(vae: VecSetVAE, data_root, split: str | None = "train",
