@@ -276,3 +276,28 @@ def test_the_set_version_with_seeds():
     assert (paired.low, paired.high) == (0.0, 0.0)
     with pytest.raises(ValueError, match="values per resample"):
         hierarchical_set_difference(fn, 20, 2, 2, n_boot=10)
+
+
+def test_the_one_row_interval_with_one_seed_is_the_plain_shape_bootstrap_of_the_mean():
+    from dg3dlab.experiments.stats import hierarchical_mean
+
+    rng = np.random.default_rng(13)
+    a = rng.normal(1.0, 0.5, size=30)
+    iv = hierarchical_mean(a, n_boot=800, seed=3, level=0.9)
+    idx = np.random.default_rng(3).integers(0, 30, size=(800, 30))   # the shape draws, by hand
+    low, high = np.quantile(a[idx].mean(axis=1), [(1 - 0.9) / 2, (1 + 0.9) / 2])
+    assert (iv.estimate, iv.low, iv.high, iv.n, iv.level) == (pytest.approx(a.mean()), low, high, 30, 0.9)
+    assert hierarchical_mean(a[None, :], n_boot=800, seed=3, level=0.9) == iv
+
+
+def test_the_one_row_interval_is_the_difference_from_a_zero_row_and_seeds_widen_it():
+    from dg3dlab.experiments.stats import hierarchical_mean
+
+    rng = np.random.default_rng(14)
+    a = rng.normal(size=(3, 25)) * 0.2 + rng.normal(size=(3, 1))   # three runs, each shifted
+    iv = hierarchical_mean(a, n_boot=500, seed=2)
+    diff = hierarchical_bootstrap(a, np.zeros((1, 25)), n_boot=500, seed=2)
+    assert (iv.estimate, iv.low, iv.high) == (pytest.approx(diff.estimate), diff.low, diff.high)
+    assert iv.width > 3 * hierarchical_mean(a.mean(0), n_boot=500, seed=2).width
+    with pytest.raises(ValueError, match="finite"):
+        hierarchical_mean(np.array([1.0, np.nan]))

@@ -11,6 +11,9 @@ run itself; its interval resamples both levels. The functions:
 - :func:`hierarchical_bootstrap` — the same with a (seeds, shapes) array per row: each resample
   draws the shapes (the same for both rows, so they stay paired) and, for each row on its own,
   its seeds; with one seed per row it is :func:`paired_bootstrap` exactly.
+- :func:`hierarchical_mean` — one row's own mean with the same two-level resampling; its
+  building blocks :func:`shape_draws` and :func:`means_at_draws` let a caller resample several
+  rows on the same shapes (e.g. a row's quality across training budgets).
 - :func:`bootstrap_set_difference` — a statistic of the whole set (a Fréchet distance, KID) that
   is not a mean of per-shape numbers: each resample draws one set of shape indices and the
   caller's function evaluates both rows on exactly those shapes.
@@ -206,6 +209,48 @@ def hierarchical_bootstrap(a, b, n_boot: int = 2000, seed: int = 0, level: float
         boots = np.array([statistic(row) for row in d], np.float64)
     low, high = _percentiles(boots, level)
     return Interval(float(statistic(a.mean(0) - b.mean(0))), low, high, n, level)
+
+
+def shape_draws(n_shapes: int, n_boot: int, seed: int = 0) -> np.ndarray:
+    """(n_boot, n_shapes) shape indices drawn with replacement: the shape draws every bootstrap
+    of this module makes at ``seed``, for a caller that evaluates several rows (or budgets) on
+    the same resampled shapes."""
+    return _resample_indices(n_shapes, n_boot, seed)
+
+
+def means_at_draws(a, shapes: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """(n_boot,) resampled means of a row's (S, N) values ``a`` (1-D: one seed): resample r is
+    the mean over the seeds ``seeds[r]`` (S indices, repeats counted) and the shapes
+    ``shapes[r]`` (N indices). With one seed it is ``a[shapes].mean(axis=1)``."""
+    a = _as_seeds_by_shapes(a, "a")
+    shapes, seeds = np.asarray(shapes), np.asarray(seeds)
+    if seeds.shape != (len(shapes), a.shape[0]):
+        raise ValueError(f"seed draws must be (n_boot, {a.shape[0]}), got {seeds.shape}")
+    w = _seed_weights(seeds, a.shape[0])
+    return np.einsum("rs,srn->rn", w, a[:, shapes]).mean(axis=1)
+
+
+def hierarchical_mean(a, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> Interval:
+    """Percentile-bootstrap interval of one row's mean over shapes and seeds: the one-row
+    :func:`hierarchical_bootstrap`.
+
+    ``a`` is the row's (S, N) values (S training seeds × N shapes; 1-D: one seed). The estimate
+    is ``a.mean()``; each of ``n_boot`` resamples draws N shapes with replacement (the shape draws
+    of :func:`paired_bootstrap` at ``seed``) and S seeds with replacement (the draws
+    :func:`hierarchical_bootstrap` makes for its row ``a``) and takes the mean over both
+    (:func:`means_at_draws`). It equals ``hierarchical_bootstrap(a, zeros((1, N)))`` exactly, and
+    with one seed the plain shape bootstrap of the mean. The same caveat: with few seeds the seed
+    level under-states the training noise."""
+    _check_level(level)
+    a = _as_seeds_by_shapes(a, "a")
+    if a.shape[1] == 0:
+        raise ValueError("no shapes to resample")
+    if not np.isfinite(a).all():
+        raise ValueError("per-shape values must be finite")
+    (draws,) = _seed_draws(n_boot, seed, a.shape[0])
+    boots = means_at_draws(a, shape_draws(a.shape[1], n_boot, seed), draws)
+    low, high = _percentiles(boots, level)
+    return Interval(float(a.mean()), low, high, a.shape[1], level)
 
 
 def bootstrap_set_difference(fn: Callable[[np.ndarray], tuple[float, float]], n_shapes: int,

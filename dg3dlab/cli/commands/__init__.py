@@ -7,12 +7,12 @@ print the result, return the exit status); ``COMMIT_AT_START = True`` where the 
 the commit it started from.
 """
 
-from dg3dlab.cli.commands import (ablate, bench, calibrate_ood, compare, curation_table, degrade, demo,
-                                  eval_flow, eval_shapes, eval_vae, info, pairs, refine, samples, table2, train_flow,
-                                  train_vae)
+from dg3dlab.cli.commands import (ablate, bench, budget, calibrate_ood, compare, curation_table, degrade,
+                                  demo, eval_flow, eval_shapes, eval_vae, info, pairs, refine, samples, table2,
+                                  train_flow, train_vae)
 from dg3dlab.cli.commands.ablate import ablation_config
 
 COMMANDS = (pairs, degrade, compare, curation_table, samples, demo, train_vae, eval_vae, train_flow,
-            eval_flow, eval_shapes, ablate, table2, refine, calibrate_ood, bench, info)
+            eval_flow, eval_shapes, ablate, table2, budget, refine, calibrate_ood, bench, info)
 
 __all__ = ["COMMANDS", "ablation_config"]
