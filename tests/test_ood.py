@@ -41,8 +41,9 @@ def test_the_shipped_calibration_belongs_to_the_shipped_vae_and_its_measurement(
     assert cal is not None, source
     assert cal.vae_sha256 == weights_digest(shipped_vae)
     measured = json.loads((ROOT / "results" / "ood" / "calibration.json").read_text())
-    train = [r[cal.score] for r in measured["train"].values()]
-    assert cal.n_shapes == len(train) >= 400
+    # every training pair has the surface scores, every 4th the vae_chamfer one
+    train = [r[cal.score] for r in measured["train"].values() if cal.score in r]
+    assert cal.n_shapes == len(train) >= (100 if cal.score in ood.DECODED_SCORES else 400)
     assert cal.threshold == pytest.approx(np.percentile(train, cal.percentile))
     # the chosen score, or the library's stand-in when refine cannot compute the chosen one
     assert cal.score == (measured["chosen"] if measured["chosen"] in ood.SCORE_NAMES else ood.SCORE_NAME)

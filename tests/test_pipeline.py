@@ -75,7 +75,8 @@ def test_a_calibration_naming_vae_chamfer_makes_refine_march_the_vae_reconstruct
     unit, _ = normalize_mesh(mesh)
     surface = sample_surface(unit, SETTINGS.n_points, seed=SETTINGS.seed)
     enc = encode_surface(vae, surface.points, surface.normals, seed=SETTINGS.seed)
-    recon = decode_mesh(vae, enc.z, SETTINGS.resolution, enc.query_points, SETTINGS.narrow_band)
+    # at the calibration's 64³, whatever the refinement's resolution (SETTINGS: 24³)
+    recon = decode_mesh(vae, enc.z, 64, enc.query_points, SETTINGS.narrow_band)
     by_hand = compare_meshes(recon, unit, n_points=ood.CHAMFER_POINTS, seed=0).chamfer_l1
     assert ood.score_mesh(vae, mesh, SETTINGS, "vae_chamfer") == pytest.approx(by_hand, rel=1e-9)
     assert 0 < by_hand < 0.1

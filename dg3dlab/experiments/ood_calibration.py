@@ -126,7 +126,7 @@ class Scorer:
 
     def _chamfer(self, enc, unit: trimesh.Trimesh) -> float:
         """``vae_chamfer``: the marched VAE(input) against the input, as ``dg3dlab refine`` computes it."""
-        return reconstruction_chamfer(self.vae, enc.z, enc.query_points, unit, self.settings)
+        return reconstruction_chamfer(self.vae, enc.z, enc.query_points, unit)
 
 
 def refine_row(refine: Refine, coarse: trimesh.Trimesh, fine: trimesh.Trimesh, seed: int,

@@ -8,9 +8,9 @@ latent z0 and its anchors) and asks how well the VAE describes the input:
 * ``vae_surface_error_p90`` / ``vae_surface_error`` — query the decoded SDF at 4 096 surface
   samples of the input and take the 90th percentile / the mean of |SDF| (unit-box units). No
   marching cubes: a fraction of a second on a CPU.
-* ``vae_chamfer`` — march the VAE's reconstruction of the input (the refine settings' resolution
-  and narrow band) and take its Chamfer-L1 to the input (:func:`reconstruction_chamfer`): one
-  more decode, about a second at 64³.
+* ``vae_chamfer`` — march the VAE's reconstruction of the input (at 64³, whatever the
+  refinement's resolution) and take its Chamfer-L1 to the input (:func:`reconstruction_chamfer`):
+  one more decode, about a second.
 
 The VAE describes a shape like its training shapes with a field that is near zero on the shape's
 surface; on a shape unlike them the field misses the surface, and every state of the flow is
@@ -161,6 +161,7 @@ DECODED_SCORES = ("vae_chamfer",)
 #: Every score a calibration may name, and ``dg3dlab refine`` computes.
 SCORE_NAMES = (*SCORES, *DECODED_SCORES)
 CHAMFER_POINTS = 20_000        # samples per surface of the vae_chamfer score
+CHAMFER_RESOLUTION = RefineSettings().resolution   # its marching-cubes grid (64: the calibration's)
 EMPTY_DECODE_CHAMFER = 0.5     # vae_chamfer of a reconstruction with no surface (half the unit box)
 
 
@@ -174,13 +175,14 @@ def surface_error(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
 
 @torch.no_grad()
 def reconstruction_chamfer(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
-                           unit: trimesh.Trimesh, settings: RefineSettings = RefineSettings()) -> float:
+                           unit: trimesh.Trimesh) -> float:
     """``vae_chamfer``: Chamfer-L1 (unit-box units) of the VAE's reconstruction of the input — z
-    (1, M, C) at its anchors (1, M, 3), marched at ``settings.resolution``³ within
-    ``settings.narrow_band`` — against the input's unit-box mesh ``unit`` (:data:`CHAMFER_POINTS`
-    samples each, seed 0); :data:`EMPTY_DECODE_CHAMFER` when the reconstruction has no surface."""
+    (1, M, C) at its anchors (1, M, 3), marched at :data:`CHAMFER_RESOLUTION`³ within the default
+    narrow band, whatever resolution the refinement itself uses, so that a score always meets its
+    calibration's — against the input's unit-box mesh ``unit`` (:data:`CHAMFER_POINTS` samples
+    each, seed 0); :data:`EMPTY_DECODE_CHAMFER` when the reconstruction has no surface."""
     try:
-        recon = decode_mesh(vae, z, settings.resolution, anchors, settings.narrow_band)
+        recon = decode_mesh(vae, z, CHAMFER_RESOLUTION, anchors, RefineSettings().narrow_band)
     except EmptySurfaceError:
         return EMPTY_DECODE_CHAMFER
     return float(compare_meshes(recon, unit, n_points=CHAMFER_POINTS, seed=0).chamfer_l1)
@@ -199,7 +201,7 @@ def input_score(vae: VecSetVAE, z: torch.Tensor, anchors: torch.Tensor | None,
         if unit is None:
             raise ValueError(f"the {name} score compares a reconstruction with the input mesh: "
                              "give the mesh, not only its samples")
-        return reconstruction_chamfer(vae, z, anchors, unit, settings)
+        return reconstruction_chamfer(vae, z, anchors, unit)
     raise ValueError(f"unknown score {name!r}; choose from {', '.join(SCORE_NAMES)}")
 
 
