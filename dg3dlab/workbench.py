@@ -54,7 +54,8 @@ def smoke_setup(folder: str | Path, progress: bool = False,
     if decoder not in (None, model_cfg.decoder_attention):
         model_cfg = replace(model_cfg, decoder_attention=decoder)
     pairs = folder / "pairs"
-    vae = folder / ("vae.pt" if model_cfg.decoder_attention == "global" else f"vae-{decoder}.pt")
+    kind = model_cfg.decoder_attention
+    vae = folder / ("vae.pt" if kind == "global" else f"vae-{kind}.pt")
     if not (pairs / "manifest.json").exists():
         generate_pairs(pairs, 6, seed=0, config=pair_preset("smoke"), progress=progress)
     if not vae.exists():
