@@ -31,6 +31,7 @@ def _result(row, seed, steps, cd, *, protocol="paper", vae="ab" * 32, eval_seed=
                                                  "per_shape": shapes},
            "curve": curve, "curve_coarse_chamfer_l1": 0.02, "train_seconds": 1.0,
            "identity": {"config": {"steps": steps, "protocol": protocol, "eval_shapes": N_SHAPES},
+                        **({} if row == "coarse" else {"flow_config": {"steps": steps}}),
                         "vae_sha256": vae, "features": "FD-HOG", "code_version": code,
                         "eval": {"root": "/somewhere/test-pairs", "seed": eval_seed, "n": N_SHAPES,
                                  "config_digest": "d", "split": None}}}
@@ -147,11 +148,13 @@ def test_the_report_says_what_it_resampled_and_keeps_every_number(tmp_path):
     assert "interval (200 resamples) over shapes and the row's seeds" in text
     assert "each drawing the shapes once, the same for every row, budget and the coarse input" in text
     assert "interpolated linearly in log(steps)" in text and "Censored, not a number" in text
+    assert "last step's weights, no EMA — the same for every row" in text
     assert "| `full` | 0.675 × coarse = 0.0096 | 500 [500, 500] | 0 % / 0 % | – |" in text
     assert "| `no-tm` | 0.675 × coarse = 0.0096 | > 4000 [> 4000, > 4000] | 0 % / 100 % | ≥ 8.00" in text
     assert "| `cross-attn` | 1000 | 3 |" in text and "worse +0.00" in text   # the call first
     assert text.rstrip().endswith("Made by `dg3dlab budget` at commit abc.")
     stored = json.loads((tmp_path / "out" / "budget.json").read_text())
+    assert stored["ema_decay"] == [None]
     assert stored["n_boot"] == 200 and stored["budgets"] == [250, 1000, 4000]
     assert stored["sources"]["1000"]["command"] == "dg3dlab ablate --steps 1000"
     assert stored["sources"]["1000"]["commit"] == "abc1234" and "shapes" in stored["resampled"]["metrics"]

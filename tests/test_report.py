@@ -164,3 +164,57 @@ def test_a_record_without_an_evaluation_field_reads_as_the_held_out_split(suite)
     summary = summarise_ablation(suite[0], ["no-image", "full"], [0, 1, 2], CFG, IDENTITY, "smoke")
     summary["evaluation"] = None          # results made before eval_split was recorded
     assert f"Evaluated on {CFG.eval_shapes} shapes of the held-out split. " in markdown_table(summary)
+
+
+def _with_flow_config(result: dict, **flow) -> dict:
+    return {**result, "identity": {"flow_config": {"steps": 5, **flow}}}
+
+
+def test_the_table_states_the_weights_every_trained_row_was_scored_with(suite):
+    results, _, _, _ = suite
+    rows, seeds = ["coarse", "no-image", "full"], [0, 1, 2]
+    plain = {k: (_with_flow_config(r) if k[0] != "coarse" else r) for k, r in results.items()}
+    summary = summarise_ablation(plain, rows, seeds, CFG, IDENTITY, "smoke")
+    assert summary["ema_decay"] == [None]          # the refiner's config has no EMA field: none
+    assert "last step's weights, no EMA — the same for every row" in markdown_table(summary)
+    ema = {k: (_with_flow_config(r, ema_decay=0.999) if k[0] != "coarse" else r) for k, r in results.items()}
+    assert "EMA average (decay 0.999), the same for every row" in markdown_table(
+        summarise_ablation(ema, rows, seeds, CFG, IDENTITY, "smoke"))
+    mixed = {**plain, **{k: r for k, r in ema.items() if k[0] == "full"}}
+    text = markdown_table(summarise_ablation(mixed, rows, seeds, CFG, IDENTITY, "smoke"))
+    assert "differ in their weight EMA (none, decay 0.999)" in text
+
+
+def test_a_refiner_trainer_keeps_no_average_so_the_no_ema_statement_is_true():
+    import torch
+
+    from dg3dlab.core.training import TrainingRun
+    from dg3dlab.refiner.config import FLOW_TRAIN_PRESETS
+
+    cfg = FLOW_TRAIN_PRESETS["smoke"]
+    assert "ema_decay" not in asdict(cfg)           # so a row's flow_config reads as None
+    run = TrainingRun("unused", "flow", torch.nn.Linear(2, 2), cfg, identity={}, info={})
+    assert run.ema is None
+
+
+def test_one_shape_and_one_run_a_side_is_not_called_a_difference():
+    """A bootstrap over one shape and one run per row draws the same thing every time: its
+    'interval' is the point estimate, which excludes 0 by construction. No ≠, no direction."""
+    from dg3dlab.experiments.table2 import agreement, direction
+
+    results = {("coarse", 0): _result([0.02], 0, trained=False), ("no-image", 0): _result([0.013], 0),
+               ("full", 0): _result([0.011], 0)}
+    summary = summarise_ablation(results, ["coarse", "no-image", "full"], [0], CFG, IDENTITY, "smoke")
+    iv = {r["name"]: r for r in summary["rows"]}["no-image"]["vs_full"]["chamfer_l1"]
+    assert iv["low"] == iv["high"] == pytest.approx(0.002)      # a point …
+    assert iv["excludes_zero"] is False and iv["resolvable"] is False   # … not called
+    text = markdown_table(summary)
+    assert "+0.0020 (one shape, one run: no interval)" in text and "≠" not in text.split("\n\n")[0]
+    assert direction(iv, "chamfer_l1") == "unresolved"
+    assert agreement("worse", {k: {"interval": iv if k == "chamfer_l1" else None, "direction": "unresolved"}
+                               for k in ("chamfer_l1", "kid")}) == "n/a"
+    two = summarise_ablation({**results, ("no-image", 1): _result([0.014], 1), ("full", 1): _result([0.0115], 1),
+                              ("coarse", 1): {**_result([0.02], 1, trained=False), "reused_from_seed": 0}},
+                             ["coarse", "no-image", "full"], [0, 1], CFG, IDENTITY, "smoke")
+    iv2 = {r["name"]: r for r in two["rows"]}["no-image"]["vs_full"]["chamfer_l1"]
+    assert "resolvable" not in iv2 and iv2["excludes_zero"]       # two seeds a side: an interval

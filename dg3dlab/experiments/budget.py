@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from dg3dlab.core.errors import UsageError
+from dg3dlab.experiments.report import ema_of
 from dg3dlab.experiments.stats import (hierarchical_bootstrap, hierarchical_mean, means_at_draws,
                                        seed_spread, shape_draws)
-from dg3dlab.experiments.versus import REFERENCE_ROW, SHAPES, SHAPES_AND_SEEDS, run_seeds
+from dg3dlab.experiments.versus import REFERENCE_ROW, SHAPES, SHAPES_AND_SEEDS, resolvable, run_seeds
 from dg3dlab.metrics import KEYS
 
 COARSE_ROW = "coarse"
@@ -204,7 +205,10 @@ def interval_record(iv, n_seeds: int, n_seeds_ref: int | None = None) -> dict:
     if n_seeds_ref is None:
         out["n_seeds"] = n_seeds
     else:
-        out.update(excludes_zero=bool(iv.excludes_zero), n_seeds={"row": n_seeds, "reference": n_seeds_ref})
+        out.update(excludes_zero=resolvable(iv.n, n_seeds, n_seeds_ref) and bool(iv.excludes_zero),
+                   n_seeds={"row": n_seeds, "reference": n_seeds_ref})
+        if not resolvable(iv.n, n_seeds, n_seeds_ref):
+            out["resolvable"] = False
     return out
 
 
@@ -416,6 +420,7 @@ class BudgetSummary:
     warnings: list[str]
     n_boot: int
     level: float = LEVEL
+    ema_decay: list = field(default_factory=list)   # the trained runs' weight-EMA decays (None: none)
 
     def entry(self, row: str, steps: int) -> dict:
         """The table entry of ``row`` at ``steps``."""
@@ -425,7 +430,8 @@ class BudgetSummary:
         """budget.json's dict: every number, with what was resampled, n_boot and the sources."""
         return {"budgets": self.budgets, "rows": self.rows, "identity": self.identity,
                 "sources": self.sources, "warnings": self.warnings, "n_boot": self.n_boot,
-                "level": self.level, "resampled": RESAMPLED, "coarse": self.coarse,
+                "level": self.level, "resampled": RESAMPLED, "ema_decay": self.ema_decay,
+                "coarse": self.coarse,
                 "table": self.table,
                 "steps_to_quality": [{**v, "rows": [{"row": r, **c} for r, c in v["rows"].items()]}
                                      for v in self.quality.values()],
@@ -482,4 +488,5 @@ def summarise_budget(sweep: Sweep, rows: list[str] | None = None, fractions=QUAL
     return BudgetSummary(sweep.budgets, rows, table, coarse_entry,
                          steps_to_quality(sweep, rows, fractions, n_boot, 0, level),
                          training_curves(sweep, rows), sweep.identity, _sources(sweep),
-                         list(sweep.warnings), n_boot, level)
+                         list(sweep.warnings), n_boot, level,
+                         ema_of(r for sf in sweep.folders.values() for r in sf.results.values()))

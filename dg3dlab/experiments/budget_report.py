@@ -13,6 +13,7 @@ from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.experiments.budget import (LEVEL, N_BOOT, QUALITY, RESAMPLED, BudgetSummary, read_sweep,
                                         summarise_budget)
 from dg3dlab.experiments.frechet import kid_label_of
+from dg3dlab.experiments.report import weights_text
 from dg3dlab.experiments.table2 import direction
 from dg3dlab.experiments.versus import REFERENCE_ROW
 
@@ -113,6 +114,7 @@ def _caption(s: BudgetSummary, kid_label: str) -> str:
     return (f"Protocol {s.identity['protocol']}, VAE sha256 {s.identity['vae_sha256'][:12]}, "
             f"{s.identity['n_shapes']} test shapes of {ev.get('root')}; budgets {', '.join(map(str, s.budgets))} "
             f"steps, {'/'.join(map(str, seeds))} seed(s) per trained row. "
+            f"{weights_text(s.ema_decay)} "
             f"CD-L1 and F@0.01: the mean over seeds and shapes with its {_pct(s.level)} percentile-bootstrap "
             f"interval ({s.n_boot} resamples) over {RESAMPLED['metrics']}. "
             f"Δ vs full: the row minus `full` at the same budget, resampling {RESAMPLED['vs_full']}; "

@@ -130,6 +130,7 @@ def summarise_ablation(results: dict, rows: list[str], seeds: list[int], cfg, id
             "protocol": identity["config"].get("protocol") or "as configured",
             "evaluation": any_result.get("eval_split"), "inference": any_result.get("inference"),
             "code_version": identity.get("code_version"), "metric_keys": list(metrics),
+            "ema_decay": ema_of(results.values()),
             "rows": out_rows,
             "efficiency": {"target_chamfer_l1": target, "improvement": cfg.improvement,
                            "curve_coarse_chamfer_l1": any_result["curve_coarse_chamfer_l1"],
@@ -148,6 +149,8 @@ def _delta(row: dict, key: str, digits: int) -> str:
     d = (row.get("vs_full") or {}).get(key)
     if not d:
         return ""
+    if d.get("resolvable") is False:
+        return f"{d['estimate']:+.{digits}f} (one shape, one run: no interval)"
     mark = " **≠**" if d["excludes_zero"] else ""
     return f"{d['estimate']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]{mark}"
 
@@ -241,6 +244,27 @@ def _delta_text(summary: dict, kid_label: str | None) -> str:
     return text + "."
 
 
+def ema_of(results) -> list:
+    """The distinct weight-EMA decays of the trained runs among ``results`` (their ``result.json``
+    dicts), from each row's flow-training config; None for a trainer that kept no average."""
+    decays = {(r.get("identity") or {}).get("flow_config", {}).get("ema_decay")
+              for r in results if "flow_config" in (r.get("identity") or {})}
+    return sorted(decays, key=lambda d: -1.0 if d is None else d)
+
+
+def weights_text(decays: list) -> str:
+    """Which weights the trained rows were scored with, from their EMA decays (:func:`ema_of`)."""
+    if len(decays) > 1:
+        return ("Weights: the trained rows differ in their weight EMA ("
+                + ", ".join("none" if d is None else f"decay {d:g}" for d in decays) + ").")
+    if not decays:
+        return ""
+    if decays[0] is None:
+        return ("Weights: every trained row is scored with its last step's weights, no EMA — the same "
+                "for every row.")
+    return f"Weights: every trained row is scored with its EMA average (decay {decays[0]:g}), the same for every row."
+
+
 def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
     """The closing lines: the protocol, the evaluation set, how to read Δ and ≠, and the efficiency."""
     fd, eff = summary["fd_label"], summary["efficiency"]
@@ -255,7 +279,7 @@ def _reading_notes(summary: dict, kid_label: str | None) -> list[str]:
         target = f"(coarse improved by {eff['improvement']:.0%}), "
     return ["", f"Protocol: {summary.get('protocol', 'as configured')}. Evaluated on {where}. "
             f"Values: mean ± sample std over {len(summary['seeds'])} seed(s) (training noise). "
-            f"{_delta_text(summary, kid_label)} "
+            f"{_delta_text(summary, kid_label)} {weights_text(summary.get('ema_decay', []))} "
             "**≠** marks an interval that excludes 0 — only there does a row differ from `full`. "
             f"↓ for CD, {image_metrics}, ↑ otherwise. The paper's FID "
             "(Table 2, 350 Objaverse objects, ~100k steps) is quoted for direction only.",

@@ -27,9 +27,12 @@ SHORT = {**LABELS, "kid": "KID", "fd": "FD"}
 
 
 def direction(interval: dict | None, key: str) -> str:
-    """"worse", "better" or "tie" of a row against ``full`` from its Δ interval (row − full)."""
+    """"worse", "better" or "tie" of a row against ``full`` from its Δ interval (row − full);
+    "unresolved" where the interval is a point (one shape, one run a side)."""
     if not interval:
         return "n/a"
+    if interval.get("resolvable") is False:
+        return "unresolved"
     if not interval["excludes_zero"]:
         return "tie"
     higher = interval["estimate"] > 0
@@ -80,7 +83,8 @@ def agreement(paper: str, ours: dict) -> str:
     """"yes" when every compared metric goes the paper's way, "no" when none does, else "partly"."""
     if not paper:
         return ""
-    hits = [ours[k]["direction"] == paper for k in COMPARED if ours[k]["interval"]]
+    hits = [ours[k]["direction"] == paper for k in COMPARED
+            if ours[k]["interval"] and ours[k]["direction"] != "unresolved"]
     if not hits:
         return "n/a"
     return "yes" if all(hits) else "no" if not any(hits) else "partly"

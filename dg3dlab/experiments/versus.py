@@ -38,9 +38,19 @@ def _per_shape(rs: list[dict], key: str, metrics: str = "metrics") -> np.ndarray
 def _interval_dict(interval, n_row: int, n_ref: int, paired_seeds: bool = False) -> dict:
     """An interval of ablation.json, with how many runs of each side it resampled and what."""
     resampled = SHAPES if max(n_row, n_ref) == 1 else SHAPES_AND_PAIRED_SEEDS if paired_seeds else SHAPES_AND_SEEDS
-    return {"estimate": interval.estimate, "low": interval.low, "high": interval.high,
-            "excludes_zero": bool(interval.excludes_zero), "n_shapes": interval.n,
-            "n_seeds": {"row": n_row, "reference": n_ref}, "resampled": resampled}
+    out = {"estimate": interval.estimate, "low": interval.low, "high": interval.high,
+           "excludes_zero": resolvable(interval.n, n_row, n_ref) and bool(interval.excludes_zero),
+           "n_shapes": interval.n, "n_seeds": {"row": n_row, "reference": n_ref}, "resampled": resampled}
+    if not resolvable(interval.n, n_row, n_ref):
+        out["resolvable"] = False
+    return out
+
+
+def resolvable(n_shapes: int, n_row: int, n_ref: int) -> bool:
+    """Whether a bootstrap of a difference can resolve anything: with one shape and one run a
+    side every resample is the same draw, so its "interval" is a point and excludes 0 by
+    construction — that difference is not called (no ≠)."""
+    return n_shapes > 1 or max(n_row, n_ref) > 1
 
 
 def _per_seed_kid(features: dict, row: str, row_seeds: list[int], ref_seeds: list[int]):
