@@ -163,7 +163,7 @@ def budget_figure(s: BudgetSummary):
     input as a horizontal line (its interval shaded) and the quality levels dotted."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(7.6, 4.4))
+    fig = Figure(figsize=(7.2, 4.4))   # 792 px at the saved 110 dpi: fits a notebook output unscaled
     ax = fig.subplots()
     for i, row in enumerate(s.rows):
         es = [e for e in s.table if e["row"] == row and e["run"]]
