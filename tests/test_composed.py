@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from dg3dlab.data.shapes import (COMPOSED, FAMILIES, GENERATORS, Shape, composed_program, composed_shape,
-                                 make_shape, shape_from_program)
-from dg3dlab.data.shapes.composed import ARCHETYPES, program_ops
+from dg3dlab.data.shapes import (COMPOSED, FAMILIES, GENERATORS, PLAIN, Shape, composed_program, composed_shape,
+                                 make_shape, plain_program, shape_from_program)
+from dg3dlab.data.shapes._csg import compile_tree
+from dg3dlab.data.shapes.composed import ARCHETYPES, PLAIN_ARCHETYPES, program_ops
 from dg3dlab.geometry.grid import sdf_to_mesh
 from dg3dlab.geometry.sdf import MeshSDF
 
@@ -39,7 +40,7 @@ def _points(n: int, seed: int = 0) -> np.ndarray:
 # ---------------------------------------------------------------------------- API and records
 def test_composed_is_a_generator_beside_the_ten_families():
     assert COMPOSED not in FAMILIES and len(FAMILIES) == 10
-    assert GENERATORS == FAMILIES + (COMPOSED,)
+    assert GENERATORS == FAMILIES + (COMPOSED, PLAIN)
     with pytest.raises(ValueError, match="composed"):
         make_shape("teapot", 0)
 
@@ -161,3 +162,54 @@ def test_a_composed_pair_is_made_and_degraded():
     pair = make_pair(0, 0, pair_preset("smoke"), family="composed")
     assert pair.family == "composed" and pair.params["program"]["tree"]
     assert len(pair.coarse_mesh.faces) > 100 and np.isfinite(pair.fine_sdf).all()
+
+
+# ---------------------------------------------------------------------------- plain programs
+@functools.lru_cache(maxsize=None)
+def _plain(seed: int) -> Shape:
+    return make_shape(PLAIN, seed)
+
+
+def test_plain_programs_carry_no_detail_and_rebuild_from_the_record():
+    pts = _points(3000)
+    ops = set()
+    for seed in SEEDS:
+        program = _plain(seed).params["program"]
+        assert program["generator"] == "plain" and program == plain_program(seed)
+        found = program_ops(program)
+        assert not any(o.startswith("detail:") for o in found), found
+        ops |= found
+        # no detail: the fine field is the base body's
+        np.testing.assert_array_equal(_plain(seed).sdf(pts), _plain(seed).coarse_sdf(pts))
+    rebuilt = shape_from_program(_plain(2).params["program"])
+    assert rebuilt.family == PLAIN
+    np.testing.assert_array_equal(rebuilt.sdf(pts), _plain(2).sdf(pts))
+    assert {f"archetype:{a}" for a in PLAIN_ARCHETYPES} <= ops
+    assert len((PRIMITIVES | {"polyhedron"}) & ops) >= 9
+
+
+@pytest.mark.parametrize("seed", SEEDS[:6])
+def test_plain_shapes_mesh_cleanly_inside_the_unit_box(seed):
+    mesh = sdf_to_mesh(_plain(seed).sdf, RES)
+    lo, hi = mesh.bounds
+    assert lo.min() >= -0.45 and hi.max() <= 0.45 and float(np.max(hi - lo)) >= 0.6
+    assert mesh.volume > 0.004
+
+
+def test_a_polyhedron_of_the_cube_faces_is_the_box_inside_and_a_bound_outside():
+    # unit normals ±x, ±y, ±z with offsets (a, b, c): inside, the max of the plane distances is the
+    # exact box SDF (minus the distance to the nearest face); outside it is a lower bound that is
+    # exact off the edges
+    half = (0.3, 0.2, 0.1)
+    normals = [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]
+    offsets = [half[0], half[0], half[1], half[1], half[2], half[2]]
+    poly = compile_tree({"op": "polyhedron", "normals": normals, "offsets": offsets})
+    box = compile_tree({"op": "box", "half": list(half)})
+    p = _points(5000, 7)
+    split = tuple(p.T.copy())
+    fp, fb = poly(split, True), box(split, True)
+    inside = fb < 0
+    np.testing.assert_allclose(fp[inside], fb[inside], atol=1e-6)
+    assert (fp <= fb + 1e-6).all()
+    face = (np.abs(p[:, 1]) < half[1]) & (np.abs(p[:, 2]) < half[2]) & (p[:, 0] > half[0])
+    np.testing.assert_allclose(fp[face], p[face, 0] - half[0], atol=1e-6)

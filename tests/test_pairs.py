@@ -166,6 +166,29 @@ def test_composed_share_keeps_the_families_only_digest_and_draws_its_share():
     assert "composed" not in pair_generators(SMOKE)
 
 
+def test_plain_share_is_drawn_after_the_composed_share_and_keeps_the_older_digests():
+    from dataclasses import replace
+
+    from dg3dlab.data.config import PairConfig
+    from dg3dlab.data.pairs import pair_generator, pair_generators
+
+    mixed = replace(PairConfig(), composed_share=0.5)
+    assert replace(mixed, plain_share=0.0).digest() == mixed.digest()
+    assert replace(mixed, plain_share=0.2).digest() != mixed.digest()
+    with pytest.raises(ValueError, match="at most 1"):
+        PairConfig(composed_share=0.7, plain_share=0.4)
+    with pytest.raises(ValueError, match="plain_share"):
+        PairConfig(plain_share=-0.1)
+    n = 3000
+    before = [pair_generator(0, i, 0.4) for i in range(n)]
+    after = [pair_generator(0, i, 0.4, 0.2) for i in range(n)]
+    assert abs(after.count("plain") / n - 0.2) < 0.03
+    # the composed pairs are the same ones; a plain pair takes a family pair's place
+    assert all((a == "composed") == (b == "composed") for a, b in zip(before, after))
+    assert all(a == b for a, b in zip(before, after) if b != "plain")
+    assert pair_generators(replace(SMOKE, composed_share=0.3, plain_share=0.1))[-2:] == ["composed", "plain"]
+
+
 def test_a_mixed_folder_holds_the_families_only_pairs_and_composed_ones(tmp_path):
     from dataclasses import replace
 

@@ -30,6 +30,9 @@ class PairConfig:
     heldout_fraction: share of pairs in the fixed held-out split
     composed_share:   share of pairs whose fine shape is a composed one (``data.shapes.composed``:
                       random CSG programs) instead of one of the ten families; 0 = families only
+    plain_share:      share of pairs whose fine shape is a plain one (``plain_program``: one solid
+                      of random proportions or a composed body, no detail); drawn after the
+                      composed share, so the composed pairs are those of the same folder without it
     """
 
     n_surface_points: int = 20480
@@ -43,17 +46,23 @@ class PairConfig:
     degradation: str = "sparse_view"
     heldout_fraction: float = 0.1
     composed_share: float = 0.0
+    plain_share: float = 0.0
 
     def __post_init__(self):
-        if not 0.0 <= self.composed_share <= 1.0:
-            raise ValueError(f"composed_share must lie in [0, 1], got {self.composed_share}")
+        for name in ("composed_share", "plain_share"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}")
+        if self.composed_share + self.plain_share > 1.0:
+            raise ValueError(f"composed_share + plain_share must be at most 1, got "
+                             f"{self.composed_share} + {self.plain_share}")
 
     def digest(self) -> str:
         """Short hash identifying everything that changes a pair's content."""
         fields = asdict(self)
-        if fields["composed_share"] == 0.0:
-            # families-only folders made before the field existed keep their digest
-            del fields["composed_share"]
+        for name in ("composed_share", "plain_share"):
+            if fields[name] == 0.0:
+                # folders made before the field existed keep their digest
+                del fields[name]
         blob = json.dumps(fields, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:12]
 

@@ -28,7 +28,7 @@ from dg3dlab.geometry.io import normalize_mesh
 from dg3dlab.geometry.sampling import sample_surface
 from dg3dlab.geometry.sdf import MeshSDF, SDFFunction
 from dg3dlab.data.degrade import degrade, degradation_params
-from dg3dlab.data.shapes import COMPOSED, FAMILIES, Shape, make_shape
+from dg3dlab.data.shapes import COMPOSED, FAMILIES, PLAIN, Shape, make_shape
 
 PAIR_FORMAT_VERSION = 1
 
@@ -90,20 +90,26 @@ def pair_family(index: int, families: tuple[str, ...] = FAMILIES) -> str:
     return families[index % len(families)]
 
 
-def pair_generator(seed: int, index: int, composed_share: float = 0.0) -> str:
-    """The generator of pair ``index``: ``"composed"`` with probability ``composed_share`` (a draw
-    fixed by (seed, index), independent of n), else the family :func:`pair_family` gives. A family
-    pair is the same shape whatever the share, so a mixed folder's family pairs (and its split)
-    are those of the families-only folder with the same seed."""
-    if composed_share > 0 and np.random.default_rng([seed, index, 2]).random() < composed_share:
-        return COMPOSED
+def pair_generator(seed: int, index: int, composed_share: float = 0.0, plain_share: float = 0.0) -> str:
+    """The generator of pair ``index``: one uniform draw u fixed by (seed, index), independent of
+    n, gives ``"composed"`` when u < ``composed_share``, ``"plain"`` when u < ``composed_share +
+    plain_share``, else the family :func:`pair_family` gives. A family or composed pair is the
+    same shape whatever the shares, so a mixed folder's family pairs (and its split) are those of
+    the families-only folder with the same seed."""
+    if composed_share > 0 or plain_share > 0:
+        u = np.random.default_rng([seed, index, 2]).random()
+        if u < composed_share:
+            return COMPOSED
+        if u < composed_share + plain_share:
+            return PLAIN
     return pair_family(index)
 
 
 def pair_generators(config: PairConfig) -> list[str]:
-    """The generators a folder made with ``config`` draws from: the ten families, and
-    ``"composed"`` when ``config.composed_share`` > 0."""
-    return list(FAMILIES) + ([COMPOSED] if config.composed_share > 0 else [])
+    """The generators a folder made with ``config`` draws from: the ten families, ``"composed"``
+    when ``config.composed_share`` > 0 and ``"plain"`` when ``config.plain_share`` > 0."""
+    return (list(FAMILIES) + ([COMPOSED] if config.composed_share > 0 else [])
+            + ([PLAIN] if config.plain_share > 0 else []))
 
 
 def near_sample_blocks(n_uniform: int, n_near: int, n_sigmas: int) -> list[np.ndarray]:
@@ -141,7 +147,7 @@ def make_fine(family: str, rng: np.random.Generator, config: PairConfig):
 def make_pair(index: int, seed: int, config: PairConfig, family: str | None = None) -> Pair:
     """Build pair ``index`` of the dataset with seed ``seed``. Deterministic in (seed, index)."""
     rng = pair_seed(seed, index)
-    family = family or pair_generator(seed, index, config.composed_share)
+    family = family or pair_generator(seed, index, config.composed_share, config.plain_share)
     shape, fine, norm, fine_sdf_fn = make_fine(family, rng, config)
     coarse = degrade(config.degradation, fine, fine_sdf_fn, seed=int(rng.integers(2 ** 31)))
     fs = sample_surface(fine, config.n_surface_points, rng)

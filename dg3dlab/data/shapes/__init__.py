@@ -31,8 +31,10 @@ Beside the families, ``make_shape("composed", seed)`` (or :func:`composed_shape`
 random CSG program: primitives, booleans, smooth blends, mirror symmetry, arrays and detail
 operators at the same 2-5 % scale (:mod:`dg3dlab.data.shapes.composed`, ``docs/data.md``).
 ``Shape.params["program"]`` is the whole program as JSON and :func:`shape_from_program`
-rebuilds the shape from it. ``"composed"`` is in ``GENERATORS`` but not in ``FAMILIES``, so
-everything that cycles through the families is unchanged.
+rebuilds the shape from it. ``make_shape("plain", seed)`` draws a detail-free program: one
+solid of random proportions, or a composed body without its detail operators. ``"composed"``
+and ``"plain"`` are in ``GENERATORS`` but not in ``FAMILIES``, so everything that cycles
+through the families is unchanged.
 
 Frame and size
 --------------
@@ -71,12 +73,12 @@ from dg3dlab.data.shapes._common import _Draw
 from dg3dlab.data.shapes.blocks import (_Crate, _draw_crate, _draw_gear, _draw_heat_sink,
                                         _draw_studded_brick, _draw_wheel, _Gear, _HeatSink,
                                         _StuddedBrick, _Wheel)
-from dg3dlab.data.shapes.composed import _Composed, _draw_composed, composed_program
+from dg3dlab.data.shapes.composed import _Composed, _draw_composed, _draw_plain, composed_program, plain_program
 from dg3dlab.data.shapes.turned import (_Barrel, _Bolt, _draw_barrel, _draw_bolt, _draw_golf_ball,
                                         _draw_mug, _draw_vase, _GolfBall, _Mug, _Vase)
 
-__all__ = ["FAMILIES", "COMPOSED", "GENERATORS", "Shape", "make_shape", "random_shape", "composed_shape",
-           "composed_program", "shape_from_program"]
+__all__ = ["FAMILIES", "COMPOSED", "PLAIN", "GENERATORS", "Shape", "make_shape", "random_shape",
+           "composed_shape", "composed_program", "plain_program", "shape_from_program"]
 
 FAMILIES: tuple[str, ...] = (
     "vase",
@@ -93,8 +95,11 @@ FAMILIES: tuple[str, ...] = (
 
 COMPOSED = "composed"
 """The generator of random CSG programs (:mod:`dg3dlab.data.shapes.composed`); not a family."""
-GENERATORS: tuple[str, ...] = FAMILIES + (COMPOSED,)
-"""Everything :func:`make_shape` draws: the ten families and the composed generator."""
+PLAIN = "plain"
+"""The generator of detail-free programs (:func:`plain_program`): plain solids and the composed
+bodies without their detail; not a family."""
+GENERATORS: tuple[str, ...] = FAMILIES + (COMPOSED, PLAIN)
+"""Everything :func:`make_shape` draws: the ten families, the composed and the plain generator."""
 
 _CHUNK = 1 << 16  # points per evaluation chunk (keeps temporaries in cache)
 _MAX_DETAIL_SCALE = 2.0
@@ -180,11 +185,12 @@ def composed_shape(seed: int | np.random.Generator, detail_scale: float = 1.0) -
 
 
 def shape_from_program(program: dict, detail_scale: float = 1.0) -> Shape:
-    """Rebuild a composed shape from its recorded program (``shape.params["program"]``)."""
+    """Rebuild a composed (or plain) shape from its recorded program (``shape.params["program"]``)."""
     s = float(detail_scale)
     if not (math.isfinite(s) and 0.0 < s <= _MAX_DETAIL_SCALE):
         raise ValueError(f"detail_scale must be in (0, {_MAX_DETAIL_SCALE}], got {detail_scale!r}")
-    return Shape(family=COMPOSED, params={"program": program, "detail_scale": s})
+    family = PLAIN if program.get("generator") == PLAIN else COMPOSED
+    return Shape(family=family, params={"program": program, "detail_scale": s})
 
 
 def _unknown_family_message(name: str, valid: Sequence[str]) -> str:
@@ -206,5 +212,6 @@ _FAMILY_TABLE: dict[str, tuple[Callable[[_Draw], None], Callable[[dict], Callabl
     "crate": (_draw_crate, _Crate),
     "wheel": (_draw_wheel, _Wheel),
     COMPOSED: (_draw_composed, _Composed),
+    PLAIN: (_draw_plain, _Composed),
 }
 assert tuple(_FAMILY_TABLE) == GENERATORS

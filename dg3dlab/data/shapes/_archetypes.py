@@ -289,6 +289,73 @@ def build_turned(g: _Gen) -> tuple[_Body, str]:
                  tags=["extras"] if extras else []), "round"
 
 
+# ---------------------------------------------------------------------------- plain solids
+#: starting face normals of a random convex polyhedron: those of a tetrahedron, a cube, an
+#: octahedron, a hexagonal prism or a hexagonal bipyramid (each set bounds a solid)
+_POLY_SEEDS = {
+    "tetrahedron": [[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]],
+    "cube": [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
+    "octahedron": [[sx, sy, sz] for sx in (1, -1) for sy in (1, -1) for sz in (1, -1)],
+    "prism": [[math.cos(a), 0, math.sin(a)] for a in np.arange(6) * math.pi / 3] + [[0, 1, 0], [0, -1, 0]],
+    "bipyramid": [[math.cos(a), sy, math.sin(a)] for a in np.arange(6) * math.pi / 3 for sy in (0.8, -0.8)],
+}
+
+
+def polyhedron(g: _Gen, w: float, h: float, d: float) -> dict:
+    """A random convex polyhedron about the box ``w x h x d``: a seed solid's faces
+    (:data:`_POLY_SEEDS`, randomly turned and pushed in or out), 0-6 random corner cuts, and an
+    axis-aligned stretch to the box's proportions (plane ``n.x <= c`` stretched by ``s``:
+    ``(n/s).x <= c``, renormalised)."""
+    normals = np.asarray(_POLY_SEEDS[g.choice(tuple(_POLY_SEEDS))], float)
+    normals = normals @ rotation(g).T
+    extra = g.rng.normal(size=(g.integer(0, 6), 3))
+    normals = np.vstack([normals, extra]) if len(extra) else normals
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    offsets = np.concatenate([g.rng.uniform(0.8, 1.0, len(normals) - len(extra)),
+                              g.rng.uniform(0.75, 0.95, len(extra))])
+    stretch = np.array([w, h, d]) / max(w, h, d)
+    scaled = normals / stretch
+    length = np.linalg.norm(scaled, axis=1)
+    half = 0.5 * max(w, h, d)
+    return node("polyhedron", normals=(scaled / length[:, None]).round(6).tolist(),
+                offsets=(half * offsets / length).round(6).tolist())
+
+
+def rotation(g: _Gen) -> np.ndarray:
+    """A uniformly random 3-D rotation matrix (QR of a Gaussian matrix, signs fixed)."""
+    q, r = np.linalg.qr(g.rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+#: the single solids of :func:`build_primitive` and how often each is drawn
+PLAIN_KINDS = ("sphere", "ellipsoid", "box", "round_box", "cylinder", "cone", "capsule", "torus",
+               "hex_prism", "extrusion", "revolution", "polyhedron")
+PLAIN_KIND_WEIGHTS = (0.08, 0.09, 0.08, 0.09, 0.09, 0.08, 0.07, 0.07, 0.05, 0.07, 0.07, 0.16)
+
+
+def build_primitive(g: _Gen) -> tuple[_Body, str]:
+    """One solid with random proportions (sides 0.3-1 of the longest), turned at random with
+    probability 0.6, its edges rounded with probability 0.25; or, with probability 0.25, two of
+    them overlapping (a union or a smooth union). No detail: the plain shapes the detail-free
+    programs of :func:`dg3dlab.data.shapes.composed.plain_program` start from."""
+    def one(size: float) -> dict:
+        dims = [size * g.log_uniform(0.3, 1.0) for _ in range(3)]
+        dims[g.integer(0, 2)] = size
+        kind = g.choice(PLAIN_KINDS, PLAIN_KIND_WEIGHTS)
+        solid = polyhedron(g, *dims) if kind == "polyhedron" else primitive(g, kind, *dims)
+        if g.chance(0.25) and kind not in ("sphere", "capsule", "torus", "polyhedron"):
+            solid = {"op": "round", "r": g.uniform(0.01, 0.05), "child": solid}
+        rot = (g.angle(), g.angle(), g.angle()) if g.chance(0.6) else (0.0, 0.0, 0.0)
+        return move(solid, (0.0, 0.0, 0.0), rot)
+
+    tree = one(g.uniform(0.6, 0.85))
+    if g.chance(0.25):
+        other = move(one(g.uniform(0.3, 0.6)), [g.uniform(-0.2, 0.2) for _ in range(3)])
+        tree = union(tree, other) if g.chance(0.6) else smooth_union(g.uniform(0.03, 0.1), tree, other)
+    return _Body(tree, (0.35, 0.35, 0.35), MIN_PART), "plain"
+
+
 # ---------------------------------------------------------------------------- random CSG
 _ANY = ("sphere", "ellipsoid", "box", "round_box", "cylinder", "cone", "capsule", "torus", "hex_prism",
         "extrusion", "revolution")

@@ -8,7 +8,8 @@ function ``f(p, fine) -> (N,)`` float32 of a component-major point tuple ``p`` (
 
 Primitives (local frame, centred at the origin, axis y): sphere, ellipsoid, box, round_box,
 cylinder, cone, capsule, torus, hex_prism, extrusion (polygon in x-z, extruded along y),
-revolution (profile ``r <= R(y)``). Structure: move (translate + rotate), scale, mirror (fold),
+revolution (profile ``r <= R(y)``), polyhedron (the intersection of half-spaces
+``n . x <= d``, unit ``n``: a convex solid, a distance bound near its edges). Structure: move (translate + rotate), scale, mirror (fold),
 repeat (centred linear array), polar (array around an axis), union, intersection, difference,
 smooth_union / smooth_difference / smooth_intersection (bounds, blend ``k``), round (inflate),
 shell (hollow). Detail (skipped when ``fine`` is false): a ``pattern`` in the node's ``frame``,
@@ -75,6 +76,13 @@ def _revolution(n: dict):
     return lambda p: prof(ops.length2(p[0], p[2]), p[1])
 
 
+def _polyhedron(n: dict):
+    normals = np.asarray(n["normals"], np.float32)                   # (F, 3) unit normals
+    offsets = np.asarray(n["offsets"], np.float32)                   # (F,)
+    return lambda p: np.max([a * p[0] + b * p[1] + c * p[2] - d
+                             for (a, b, c), d in zip(normals, offsets)], axis=0)
+
+
 _PRIMITIVES: dict[str, Callable[[dict], Callable[[ops.Vec3], np.ndarray]]] = {
     "sphere": lambda n: (lambda p: ops.length3(*p) - float(n["r"])),
     "ellipsoid": lambda n: (lambda p: ops.ellipsoid(p, n["radii"])),
@@ -87,6 +95,7 @@ _PRIMITIVES: dict[str, Callable[[dict], Callable[[ops.Vec3], np.ndarray]]] = {
     "torus": lambda n: (lambda p: ops.torus(p, float(n["R"]), float(n["r"]))),
     "hex_prism": lambda n: (lambda p: ops.hex_prism(p, float(n["apothem"]), float(n["h"]))),
     "extrusion": _extrusion,
+    "polyhedron": _polyhedron,
     "revolution": _revolution,
 }
 
