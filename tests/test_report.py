@@ -1,5 +1,5 @@
 """The ablation report's intervals: what they resample (shapes and each row's seeds), what they
-record, what the tables say about it, and the KID intervals kept where the features are gone."""
+record, what the tables say about it, and the KID Δ without an interval where the features are gone."""
 
 from dataclasses import asdict
 
@@ -11,7 +11,7 @@ from dg3dlab.experiments.frechet import MultiViewFeatures, multiview_difference_
 from dg3dlab.experiments.report import markdown_table, summarise_ablation
 from dg3dlab.experiments.stats import hierarchical_bootstrap, hierarchical_set_difference, paired_bootstrap
 from dg3dlab.experiments.versus import (N_BOOT, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_AND_SEEDS,
-                                        SHAPES_SEEDS_AVERAGED, keep_stored_kid)
+                                        NO_INTERVAL, kid_without_interval)
 from dg3dlab.metrics import KEYS
 
 CFG = ABLATION_PRESETS["smoke"]
@@ -138,26 +138,31 @@ def test_kid_resamples_shape_sets_and_seeds(suite):
     assert "KID-HOG's Δ resamples shape sets and seeds the same way" in markdown_table(summary)
 
 
-def test_a_kid_interval_of_the_same_runs_is_kept_when_the_features_are_gone(suite):
-    results, features = _with_kid(suite[0], np.random.default_rng(2))
+def test_without_render_features_a_kid_delta_is_the_difference_of_seed_means_and_no_interval(suite):
+    from dg3dlab.experiments.table2 import direction
+
+    results, _ = _with_kid(suite[0], np.random.default_rng(2))
+    for (row, seed), r in results.items():          # no-image's KID above full's by 0.0003 + seed noise
+        if row == "no-image":
+            r["metrics"]["kid"] += 0.0003 + 0.0001 * seed
     rows = ["coarse", "no-image", "full"]
-    previous = summarise_ablation(results, rows, [0, 1, 2], CFG, IDENTITY, "smoke", features)
-    for r in previous["rows"]:            # as a report made before intervals resampled seeds
-        for d in (r.get("vs_full") or {}).values():
-            del d["resampled"], d["n_seeds"]
-    now = keep_stored_kid(summarise_ablation(results, rows, [0, 1, 2], CFG, IDENTITY, "smoke"), previous)
-    kept = now["rows"][1]["vs_full"]["kid"]
-    assert kept["estimate"] == previous["rows"][1]["vs_full"]["kid"]["estimate"]
-    assert kept["resampled"] == SHAPES_SEEDS_AVERAGED and kept["n_seeds"] == {"row": 3, "reference": 3}
-    assert now["rows"][0]["vs_full"]["kid"]["n_seeds"] == {"row": 1, "reference": 3}
-    text = markdown_table(now)
-    assert "KID-HOG's Δ resamples shape sets only, its seeds averaged" in text
-    # other runs (another KID per seed) or another suite: nothing is kept
-    other = {k: {**r, "metrics": {**r["metrics"], "kid": 0.5}} for k, r in results.items()}
-    fresh = keep_stored_kid(summarise_ablation(other, rows, [0, 1, 2], CFG, IDENTITY, "smoke"), previous)
-    assert all("kid" not in (r.get("vs_full") or {}) for r in fresh["rows"])
-    moved = summarise_ablation(results, rows, [0, 1, 2], CFG, {**IDENTITY, "vae_sha256": "cd"}, "smoke")
-    assert all("kid" not in (r.get("vs_full") or {}) for r in keep_stored_kid(moved, previous)["rows"])
+    summary = kid_without_interval(summarise_ablation(results, rows, [0, 1, 2], CFG, IDENTITY, "smoke"))
+    by = {r["name"]: r for r in summary["rows"]}
+    kid = by["no-image"]["vs_full"]["kid"]
+    expect = (np.mean([results[("no-image", s)]["metrics"]["kid"] for s in (0, 1, 2)])
+              - np.mean([results[("full", s)]["metrics"]["kid"] for s in (0, 1, 2)]))
+    assert kid["estimate"] == pytest.approx(expect, abs=1e-15) and expect == pytest.approx(0.0004)
+    assert kid["low"] is None and kid["high"] is None and kid["excludes_zero"] is False
+    assert kid["resampled"] == NO_INTERVAL and kid["n_seeds"] == {"row": 3, "reference": 3}
+    assert by["coarse"]["vs_full"]["kid"]["n_seeds"] == {"row": 1, "reference": 3}
+    assert direction(kid, "kid") == "n/a"
+    text = markdown_table(summary)
+    assert f"{kid['estimate']:+.4f} (no interval)" in text
+    assert "is the difference of the seed means alone" in text
+    # a row with its features keeps its interval over shapes and seeds
+    results_f, features = _with_kid(suite[0], np.random.default_rng(2))
+    full = kid_without_interval(summarise_ablation(results_f, rows, [0, 1, 2], CFG, IDENTITY, "smoke", features))
+    assert next(r for r in full["rows"] if r["name"] == "no-image")["vs_full"]["kid"]["resampled"] == SHAPES_AND_SEEDS
 
 
 def test_a_record_without_an_evaluation_field_reads_as_the_held_out_split(suite):

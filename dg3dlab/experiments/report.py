@@ -23,8 +23,8 @@ import numpy as np
 
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.experiments.frechet import kid_label_of, load_features
-from dg3dlab.experiments.versus import (REFERENCE_ROW, SHAPES, SHAPES_AND_PAIRED_SEEDS, SHAPES_SEEDS_AVERAGED,
-                                        compare_to_reference, keep_stored_kid, paper_inference_vs_ours)
+from dg3dlab.experiments.versus import (NO_INTERVAL, REFERENCE_ROW, SHAPES, SHAPES_AND_PAIRED_SEEDS,
+                                        compare_to_reference, kid_without_interval, paper_inference_vs_ours)
 from dg3dlab.metrics import KEYS, LABELS
 
 METRICS = KEYS + ("fd",)
@@ -151,6 +151,8 @@ def _delta(row: dict, key: str, digits: int) -> str:
         return ""
     if d.get("resolvable") is False:
         return f"{d['estimate']:+.{digits}f} (one shape, one run: no interval)"
+    if d.get("low") is None:
+        return f"{d['estimate']:+.{digits}f} (no interval)"
     mark = " **≠**" if d["excludes_zero"] else ""
     return f"{d['estimate']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]{mark}"
 
@@ -235,10 +237,11 @@ def _delta_text(summary: dict, kid_label: str | None) -> str:
                 "over shapes (one run per row)")
     kids = [d["kid"] for d in deltas if "kid" in d]
     if kid_label and kids:
-        if any(k.get("resampled", SHAPES_SEEDS_AVERAGED) == SHAPES_SEEDS_AVERAGED for k in kids):
-            text += (f"; {kid_label}'s Δ resamples shape sets only, its seeds averaged: the render "
-                     "features that resampling its seeds needs are not kept with the stored results, so "
-                     "it is the interval the runs' own report gave, without training noise")
+        if any(k.get("resampled") == NO_INTERVAL for k in kids):
+            text += (f"; a {kid_label} Δ marked \"no interval\" is the difference of the seed means alone: "
+                     "an interval over shapes and seeds needs each run's render features, which are not "
+                     "kept with the stored results, and one over shapes alone would leave the training "
+                     "noise out, so none is given and no direction is called")
         else:
             text += f"; {kid_label}'s Δ resamples shape sets {'and seeds ' if seeds else ''}the same way"
     return text + "."
@@ -313,7 +316,7 @@ def csv_table(summary: dict) -> str:
     for r in summary["rows"]:
         vs = r.get("vs_full") or {}
         w.writerow([r["name"]] + [f"{r['metrics'][k][s]:.6g}" for k in keys for s in ("mean", "std")]
-                   + [f"{vs[k][s]:.6g}" if k in vs else "" for k in keys
+                   + [f"{vs[k][s]:.6g}" if vs.get(k, {}).get(s) is not None else "" for k in keys
                       for s in ("estimate", "low", "high")]
                    + ["" if r["paper_fid"] is None else r["paper_fid"], f"{r['train_seconds']:.1f}",
                       " ".join("" if h is None else str(h) for h in r["steps_to_target"])])
@@ -402,12 +405,11 @@ def _stored_features(out: Path, rows: list[str], seeds: list[int], results: dict
 def write_report(out: Path, results: dict, rows: list[str], seeds: list[int], cfg, identity: dict,
                  preset: str | None) -> dict:
     """Write ablation.{json,csv,md}, bars.png and curves.png into ``out``; returns the summary
-    (:func:`summarise_ablation`). Where the render features are gone, the KID intervals of the
-    ablation.json being replaced stay for the same runs (:func:`keep_stored_kid`)."""
+    (:func:`summarise_ablation`). Where the render features are gone, a row's KID Δ is the
+    difference of seed means, without an interval (:func:`kid_without_interval`)."""
     summary = summarise_ablation(results, rows, seeds, cfg, identity, preset,
                                  _stored_features(out, rows, seeds, results))
-    stored = Path(out) / "ablation.json"
-    keep_stored_kid(summary, json.loads(stored.read_text()) if stored.is_file() else None)
+    kid_without_interval(summary)
     atomic_write_text(out / "ablation.json", json.dumps(summary, indent=1))
     atomic_write_text(out / "ablation.csv", csv_table(summary))
     atomic_write_text(out / "ablation.md", markdown_table(summary))

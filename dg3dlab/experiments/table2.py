@@ -17,7 +17,7 @@ from pathlib import Path
 from dg3dlab.core.atomic import atomic_path, atomic_write_text
 from dg3dlab.core.errors import UsageError
 from dg3dlab.experiments.report import LOWER_IS_BETTER, PAPER_FID, REFERENCE_ROW
-from dg3dlab.experiments.versus import SHAPES_SEEDS_AVERAGED
+from dg3dlab.experiments.versus import NO_INTERVAL
 from dg3dlab.metrics import LABELS
 
 # The metrics whose direction is compared with the paper's FID: the geometry one we trust most
@@ -28,8 +28,8 @@ SHORT = {**LABELS, "kid": "KID", "fd": "FD"}
 
 def direction(interval: dict | None, key: str) -> str:
     """"worse", "better" or "tie" of a row against ``full`` from its Δ interval (row − full);
-    "unresolved" where the interval is a point (one shape, one run a side)."""
-    if not interval:
+    "unresolved" where the interval is a point (one shape, one run a side); "n/a" without one."""
+    if not interval or interval.get("low") is None:
         return "n/a"
     if interval.get("resolvable") is False:
         return "unresolved"
@@ -84,7 +84,7 @@ def agreement(paper: str, ours: dict) -> str:
     if not paper:
         return ""
     hits = [ours[k]["direction"] == paper for k in COMPARED
-            if ours[k]["interval"] and ours[k]["direction"] != "unresolved"]
+            if ours[k]["interval"] and ours[k]["direction"] not in ("unresolved", "n/a")]
     if not hits:
         return "n/a"
     return "yes" if all(hits) else "no" if not any(hits) else "partly"
@@ -92,8 +92,8 @@ def agreement(paper: str, ours: dict) -> str:
 
 def resampled_text(summaries: dict[str, dict], keys: tuple[str, ...] = COMPARED) -> str:
     """What the compared intervals resampled, from their ``resampled`` records: e.g. "CD-L1: shapes
-    and seeds; KID: shapes (seeds averaged)" ("shapes" for an interval that records nothing,
-    made before intervals resampled seeds)."""
+    and seeds; KID: shapes and seeds or none (the render features are not kept)" ("shapes" for an
+    interval that records nothing, made before intervals resampled seeds)."""
     parts = []
     for key in keys:
         seen = []
@@ -109,18 +109,21 @@ def resampled_text(summaries: dict[str, dict], keys: tuple[str, ...] = COMPARED)
 
 
 def _kept_note(summaries: dict[str, dict]) -> str:
-    """", …" naming the intervals kept from a run's own report with seeds averaged, or ""."""
+    """", …" naming the metrics whose Δ has no interval in some table (render features not kept), or ""."""
     kept = sorted({SHORT.get(k, k) for s in summaries.values() for r in s["rows"]
-                   for k, iv in (r.get("vs_full") or {}).items() if iv.get("resampled") == SHAPES_SEEDS_AVERAGED})
+                   for k, iv in (r.get("vs_full") or {}).items() if iv.get("resampled") == NO_INTERVAL})
     if not kept:
         return ""
-    return (f"; a {' or '.join(kept)} interval that averages the seeds is the one the runs' own report "
-            "gave (resampling its seeds needs the render features, which are not kept with the results)")
+    return (f"; a {' or '.join(kept)} Δ without an interval is the difference of the seed means (an interval "
+            "over shapes and seeds needs each run's render features, which are not kept with the results): "
+            "its direction is n/a and it does not count in \"as paper?\"")
 
 
 def _interval_text(interval: dict | None, digits: int) -> str:
     if not interval:
         return "–"
+    if interval.get("low") is None:
+        return f"{interval['estimate']:+.{digits}f} (no interval)"
     return (f"{interval['estimate']:+.{digits}f} [{interval['low']:+.{digits}f}, "
             f"{interval['high']:+.{digits}f}]")
 
@@ -168,7 +171,8 @@ def markdown(summaries: dict[str, dict]) -> str:
 def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
     """A matplotlib Figure: each row's Δ ``key`` vs full (row − full, mean over seeds and shapes)
     with its 95 % interval (over what :func:`resampled_text` says), one marker per protocol, the
-    paper's direction beside the row's name.
+    paper's direction beside the row's name; a Δ without an interval (KID where the render features
+    are not kept) is a hollow marker.
 
     ``key``: any metric of ``vs_full`` (chamfer_l1, chamfer_l2, fscore, fscore_02, iou,
     normal_consistency, kid). The x axis is symmetric-log, linear within the median interval
@@ -183,11 +187,17 @@ def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
     colours = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a"]
     half_widths = []
     for j, label in enumerate(labels):
-        shown = [(i, e["protocols"][label][key]["interval"]) for i, e in enumerate(table)
+        every = [(i, e["protocols"][label][key]["interval"]) for i, e in enumerate(table)
                  if e["protocols"].get(label) and e["protocols"][label][key]["interval"]]
+        offset = (j - (len(labels) - 1) / 2) * 0.25
+        bare = [(i, iv) for i, iv in every if iv.get("low") is None]   # a Δ of seed means, no interval
+        if bare:
+            ax.plot([iv["estimate"] for _, iv in bare], [i + offset for i, _ in bare], "o", mfc="none",
+                    color=colours[j % len(colours)], label=f"{label} (no interval)")
+        shown = [(i, iv) for i, iv in every if iv.get("low") is not None]
         if not shown:
             continue
-        ys = [i + (j - (len(labels) - 1) / 2) * 0.25 for i, _ in shown]
+        ys = [i + offset for i, _ in shown]
         est = [iv["estimate"] for _, iv in shown]
         err = [[iv["estimate"] - iv["low"] for _, iv in shown], [iv["high"] - iv["estimate"] for _, iv in shown]]
         half_widths += [(iv["high"] - iv["low"]) / 2 for _, iv in shown]
@@ -205,8 +215,10 @@ def figure(summaries: dict[str, dict], key: str = "chamfer_l1"):
     if linthresh and low < 0:   # widen the left side to a labelled decade beyond the linear part
         ax.set_xlim(-(10.0 ** math.ceil(math.log10(max(-low, 1.5 * linthresh)))), high)
     sense = "> 0 is worse" if key in LOWER_IS_BETTER else "> 0 is better"
-    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  95 % interval over "
-                  f"{resampled_text(summaries, (key,)).split(': ', 1)[-1]}")
+    over = resampled_text(summaries, (key,)).split(": ", 1)[-1]
+    over = ("no interval: the render features are not kept" if over == NO_INTERVAL
+            else f"95 % interval over {over}")
+    ax.set_xlabel(f"Δ {SHORT.get(key, key)} vs full (row − full; {sense})  ·  {over}", fontsize=9)
     ax.set_title("Table 2: each row against full, under each decoder protocol", fontsize=10)
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="lower left")

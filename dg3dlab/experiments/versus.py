@@ -19,7 +19,7 @@ N_BOOT = 1000          # bootstrap resamples of the per-shape intervals (and 500
 SHAPES_AND_SEEDS = "shapes and seeds"
 SHAPES_AND_PAIRED_SEEDS = "shapes and seeds, one seed draw for both (the same models at two settings)"
 SHAPES = "shapes"                          # one run per row: nothing else to resample
-SHAPES_SEEDS_AVERAGED = "shapes (seeds averaged)"   # a KID interval kept from the report of the run
+NO_INTERVAL = "none (the render features are not kept)"    # a KID Δ of seed means, without an interval
 
 
 def run_seeds(results: dict, row: str, seeds: list[int]) -> list[int]:
@@ -110,32 +110,20 @@ def paper_inference_vs_ours(rs: list[dict]) -> dict:
         len(rs), len(rs), paired_seeds=True) for k in KEYS}
 
 
-def _same_runs(now: dict, then: dict, name: str) -> bool:
-    """Whether row ``name`` and ``full`` hold the same runs in two summaries: the same suite (config,
-    VAE, data, evaluation, seeds, feature label) and the same per-seed KID values."""
-    suite = ("config", "vae_sha256", "data", "evaluation", "seeds", "fd_label")
-    if any(now.get(k) != then.get(k) for k in suite):
-        return False
-    rows_now = {r["name"]: r for r in now["rows"]}
-    rows_then = {r["name"]: r for r in then.get("rows", [])}
-    return all(n in rows_then and (rows_now[n]["metrics"].get("kid") or {}).get("per_seed") is not None
-               and rows_now[n]["metrics"]["kid"]["per_seed"] == rows_then[n]["metrics"].get("kid", {}).get("per_seed")
-               for n in (name, REFERENCE_ROW))
-
-
-def keep_stored_kid(summary: dict, previous: dict | None) -> dict:
-    """Give a row without a KID interval (its render features are not stored: they are not kept
-    with the results) the one ``previous`` — the ablation.json this report replaces — held for
-    the same runs (:func:`_same_runs`), recorded as resampling shapes with seeds averaged unless it
-    says otherwise. Returns ``summary``."""
-    if not previous:
+def kid_without_interval(summary: dict) -> dict:
+    """Give every row whose KID Δ has no interval (its render features are not stored: they are not
+    kept with the results) the difference of its seed-mean KID and ``full``'s, marked
+    ``resampled`` :data:`NO_INTERVAL`, with ``low``/``high`` None and ``excludes_zero`` False: an
+    interval over shapes alone would leave the training noise out, so none is given and no
+    direction is called. Returns ``summary``."""
+    rows = {r["name"]: r for r in summary["rows"]}
+    ref_kid = (rows.get(REFERENCE_ROW, {}).get("metrics") or {}).get("kid")
+    if not isinstance(ref_kid, dict):
         return summary
-    then = {r["name"]: r for r in previous.get("rows", [])}
     for row in summary["rows"]:
-        vs, old = row.get("vs_full"), ((then.get(row["name"]) or {}).get("vs_full") or {}).get("kid")
-        if vs is None or "kid" in vs or not old or not _same_runs(summary, previous, row["name"]):
+        vs, kid = row.get("vs_full"), row["metrics"].get("kid")
+        if vs is None or "kid" in vs or not isinstance(kid, dict):
             continue
-        sizes = vs[KEYS[0]]["n_seeds"]
-        vs["kid"] = {**old, "n_seeds": old.get("n_seeds", sizes),
-                     "resampled": old.get("resampled", SHAPES_SEEDS_AVERAGED)}
+        vs["kid"] = {"estimate": float(kid["mean"] - ref_kid["mean"]), "low": None, "high": None,
+                     "excludes_zero": False, "n_seeds": vs[KEYS[0]]["n_seeds"], "resampled": NO_INTERVAL}
     return summary
