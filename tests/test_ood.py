@@ -66,10 +66,11 @@ def test_a_shipped_sample_refines_without_a_warning(tmp_path, capsys):
     assert (tmp_path / "out.ply").exists()
 
 
-@pytest.mark.parametrize("shape", ["spiky_sphere", "gyroid_ball"])
+@pytest.mark.parametrize("shape", ["spiky_sphere", "box_with_holes"])
 def test_a_shape_far_outside_the_families_warns_once_and_is_refined(shape, tmp_path, capsys):
     """Two out-of-family meshes (`dg3dlab.experiments.out_of_family`) the shipped calibration
-    scores above its threshold as they are: a spiked sphere and a gyroid lattice in a ball."""
+    scores above its threshold as they are: a spiked sphere (about twice the threshold) and a box
+    with holes through it (about 1.1 ×; refinement makes its degraded version 1.4 × worse)."""
     src = tmp_path / f"{shape}.ply"
     out_of_family_builders()[shape]().export(src)
     out = tmp_path / "out.obj"
